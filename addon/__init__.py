@@ -1,0 +1,1 @@
+"""Blender operators, panels and properties: thin glue over :mod:`ema_rig.rigging`."""

@@ -1,0 +1,1 @@
+"""Rig geometry (pure numpy/trimesh) and the builders that create Blender data."""
