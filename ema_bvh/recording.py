@@ -29,6 +29,9 @@ import numpy as np
 
 __all__ = ["Recording"]
 
+#: meta keys that hold lists of coil names and follow select()/rename().
+_COIL_LIST_KEYS = ("inactive_channels", "empty_sensors")
+
 
 @dataclasses.dataclass(eq=False)
 class Recording:
@@ -131,6 +134,21 @@ class Recording:
         frac = 1.0 - self.valid.mean(axis=0)
         return {c: float(f) for c, f in zip(self.coils, frac, strict=True)}
 
+    def summary(self) -> dict[str, Any]:
+        """Plain-data description (JSON-ready): format, rate, frames, coils, units, gaps."""
+        return {
+            "format": self.source,
+            "sample_rate_hz": self.sample_rate,
+            "frames": self.n_frames,
+            "duration_s": round(self.duration_s, 6),
+            "coils": list(self.coils),
+            "units": "mm",
+            "source_units": self.meta.get("units", "mm"),
+            "dimensions": self.dimensions,
+            "has_orientation": self.has_orientation,
+            "invalid_fraction": {c: round(f, 6) for c, f in self.invalid_fraction().items()},
+        }
+
     # ----------------------------------------------------------------- access
     def index(self, coil: str) -> int:
         """Column of ``coil``; KeyError listing the available coils otherwise."""
@@ -163,6 +181,9 @@ class Recording:
         meta = copy.deepcopy(self.meta)
         if "extra" in meta:
             meta["extra"] = {k: np.asarray(v)[:, idx] for k, v in meta["extra"].items()}
+        for key in _COIL_LIST_KEYS:
+            if key in meta:
+                meta[key] = [c for c in meta[key] if c in names]
         return self.replace(
             coils=tuple(names),
             positions=self.positions[:, idx],
@@ -199,7 +220,11 @@ class Recording:
         unknown = [k for k in mapping if k not in self.coils]
         if unknown:
             raise KeyError(f"cannot rename unknown coils {unknown}; coils are {list(self.coils)}")
-        return self.replace(coils=tuple(mapping.get(c, c) for c in self.coils))
+        meta = copy.deepcopy(self.meta)
+        for key in _COIL_LIST_KEYS:
+            if key in meta:
+                meta[key] = [mapping.get(c, c) for c in meta[key]]
+        return self.replace(coils=tuple(mapping.get(c, c) for c in self.coils), meta=meta)
 
     def __repr__(self) -> str:
         return (

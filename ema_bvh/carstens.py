@@ -1,0 +1,420 @@
+"""Carstens AG500 / AG50x (AG501) ``.pos``, ``.amp`` and text-table readers, and a ``.pos`` writer.
+
+Layouts (docs/formats.md section 4): little-endian float32, per frame and channel
+``x y z phi theta rms extra`` (mm, degrees).  AG500 files have no header (12
+channels, 200 Hz); AG50x files start with an ``AG50xDATA_V00n`` text header whose
+second line gives its size in bytes.  Carstens axes (x front, y subject's left,
+z up) are mapped to the canonical axes (x left, y back, z up) with
+:data:`~.axes.CARSTENS_TO_CANONICAL`, for positions and coil axes alike.
+Coils are named ``Ch1`` … ``ChN`` after their 1-based Sensin socket.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._atomic import atomic_write
+from .axes import CARSTENS_TO_CANONICAL, axis_to_phi_theta, phi_theta_to_axis, to_canonical
+from .errors import EmaFormatError
+from .recording import Recording
+
+__all__ = ["Amplitudes", "read_amplitudes", "read_carstens_text", "read_pos", "write_pos"]
+
+PathLike = str | os.PathLike
+ChannelNames = Sequence[str] | Mapping[int, str] | None
+
+_MAGIC = b"AG50xDATA_V"
+_FIELDS = ("x", "y", "z", "phi", "theta", "rms", "extra")
+_AG500_CHANNELS, _AG500_RATE, _AG500_TRANSMITTERS, _AG50X_TRANSMITTERS = 12, 200.0, 6, 9
+_MAX_CHANNELS = 4096  # far above any real device; stops absurd headers before allocation
+
+
+@dataclasses.dataclass
+class _Header:
+    version: str  # "AG500" (headerless) or the first line, e.g. "AG50xDATA_V003"
+    size: int  # bytes before the first sample
+    n_channels: int
+    sample_rate: float
+    fields: dict[str, str]
+    key_lines: dict[str, int]  # header key -> 1-based line number
+
+
+def _read_bytes(path: PathLike) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise EmaFormatError(path, f"cannot read file: {exc.strerror or exc}") from None
+
+
+def _parse_header(data: bytes, path: PathLike) -> _Header:
+    """Header of a Carstens file; headerless files get the AG500 defaults."""
+    if not data.startswith(_MAGIC):
+        return _Header("AG500", 0, _AG500_CHANNELS, _AG500_RATE, {}, {})
+    end1 = data.find(b"\n", 0, 64)
+    first = data[: end1 if end1 >= 0 else 64].rstrip(b"\r").decode("latin-1")
+    if end1 < 0 or not re.fullmatch(r"AG50xDATA_V00[123]", first):
+        raise EmaFormatError(path, f"unknown header version {first!r}; expected AG50xDATA_V001…V003", line=1)
+    end2 = data.find(b"\n", end1 + 1, end1 + 32)
+    second = data[end1 + 1 : end2 if end2 >= 0 else end1 + 10].rstrip(b"\r")
+    if end2 < 0 or not re.fullmatch(rb"[0-9]{1,10}", second):
+        raise EmaFormatError(path, f"header size must be decimal digits, got {second[:16]!r}", line=2)
+    size = int(second)
+    if size > len(data):
+        raise EmaFormatError(path, f"header size {size} lies beyond the end of the {len(data)}-byte file", line=2)
+    if size < end2 + 1:
+        raise EmaFormatError(path, f"header size {size} is smaller than the header's own first two lines", line=2)
+    text = data[end2 + 1 : size].split(b"\0", 1)[0].decode("latin-1")
+    fields: dict[str, str] = {}
+    key_lines: dict[str, int] = {}
+    for number, raw in enumerate(text.split("\n"), start=3):
+        line = raw.rstrip("\r")
+        if "=" in line:
+            key, value = line.split("=", 1)
+            fields[key.strip()] = value.strip()
+            key_lines[key.strip()] = number
+    n_channels = _header_number(fields, key_lines, "NumberOfChannels", path, integer=True)
+    if n_channels > _MAX_CHANNELS:
+        raise EmaFormatError(path, f"NumberOfChannels={n_channels} is implausible", line=key_lines["NumberOfChannels"])
+    rate = _header_number(fields, key_lines, "SamplingFrequencyHz", path, integer=False)
+    return _Header(first, size, int(n_channels), float(rate), fields, key_lines)
+
+
+def _header_number(fields: dict, key_lines: dict, key: str, path: PathLike, *, integer: bool) -> float:
+    if key not in fields:
+        raise EmaFormatError(path, f"header has no {key}= line", line=3)
+    text, line = fields[key], key_lines[key]
+    try:
+        value = int(text) if integer else float(text)
+    except ValueError:
+        value = -1
+    if not (np.isfinite(value) and value > 0):
+        kind = "a positive integer" if integer else "a positive number of Hz"
+        raise EmaFormatError(path, f"{key} must be {kind}, got {text!r}", line=line)
+    return value
+
+
+def _frames(data: bytes, header: _Header, values_per_channel: int, path: PathLike, what: str) -> np.ndarray:
+    """Body as float64 ``(F, C, values_per_channel)``; the file must end on a frame boundary."""
+    frame_bytes = header.n_channels * values_per_channel * 4
+    body = len(data) - header.size
+    n_frames, rest = divmod(body, frame_bytes)
+    if rest:
+        start = header.size + n_frames * frame_bytes
+        raise EmaFormatError(
+            path,
+            f"{what} data of {body} bytes is not a whole number of {frame_bytes}-byte frames "
+            f"({header.n_channels} channels × {values_per_channel} float32); the partial frame starts here",
+            offset=start,
+        )
+    if header.size == 0 and n_frames == 0:
+        raise EmaFormatError(path, f"empty file: no {what} frames", offset=0)
+    flat = np.frombuffer(data, dtype="<f4", count=n_frames * frame_bytes // 4, offset=header.size)
+    with np.errstate(invalid="ignore"):  # signalling NaNs in garbage files
+        return flat.astype(np.float64).reshape(n_frames, header.n_channels, values_per_channel)
+
+
+def _coil_names(n: int, channel_names: ChannelNames) -> list[str]:
+    names = [f"Ch{i + 1}" for i in range(n)]
+    if isinstance(channel_names, Mapping):
+        for socket, name in channel_names.items():
+            if not 1 <= int(socket) <= n:
+                raise ValueError(f"channel_names: socket {socket} outside 1…{n}")
+            names[int(socket) - 1] = str(name)
+    elif channel_names is not None:
+        given = [str(c) for c in channel_names]
+        if len(given) > n:
+            raise ValueError(f"channel_names has {len(given)} names for {n} channels")
+        names[: len(given)] = given
+    return names
+
+
+def _to_recording(
+    raw: np.ndarray,
+    rate: float,
+    *,
+    source: str,
+    meta: dict[str, Any],
+    channel_names: ChannelNames,
+    rms_max: float | None,
+    drop_inactive: bool,
+) -> Recording:
+    """Raw Carstens samples ``(F, C, 7)`` → canonical :class:`Recording` (shared by all readers)."""
+    n_frames, n_ch, _ = raw.shape
+    names = _coil_names(n_ch, channel_names)
+    inactive = np.all(raw == 0.0, axis=(0, 2)) if n_frames else np.zeros(n_ch, dtype=bool)
+    keep = np.flatnonzero(~inactive) if drop_inactive else np.arange(n_ch)
+    raw, inactive = raw[:, keep], inactive[keep]
+    names = [names[i] for i in keep]
+    with np.errstate(all="ignore"):
+        positions = to_canonical(raw[..., 0:3], CARSTENS_TO_CANONICAL)
+        axes_ = to_canonical(phi_theta_to_axis(raw[..., 3], raw[..., 4]), CARSTENS_TO_CANONICAL)
+    valid = np.isfinite(raw[..., :5]).all(axis=-1) & np.isfinite(axes_).all(axis=-1) & ~inactive[None, :]
+    if rms_max is not None:
+        with np.errstate(invalid="ignore"):
+            valid &= ~(raw[..., 5] > rms_max)
+    positions[:, inactive] = np.nan
+    axes_[:, inactive] = np.nan
+    meta = dict(meta)
+    meta.update(
+        units="mm",
+        sockets=[int(i) + 1 for i in keep],
+        inactive_channels=[n for n, off in zip(names, inactive, strict=True) if off],
+        extra={f: raw[..., k].copy() for k, f in enumerate(_FIELDS) if k >= 3},
+    )
+    if drop_inactive:
+        meta["dropped_channels"] = [f"Ch{i + 1}" for i in np.flatnonzero(np.isin(np.arange(n_ch), keep, invert=True))]
+    return Recording(
+        coils=tuple(names),
+        times=np.arange(n_frames) / rate,
+        positions=positions,
+        orientations=axes_,
+        valid=valid,
+        sample_rate=rate,
+        source=source,
+        meta=meta,
+    )
+
+
+def _header_meta(header: _Header) -> dict[str, Any]:
+    return {"version": header.version, "header": dict(header.fields), "header_size": header.size}
+
+
+def read_pos(
+    path: PathLike,
+    *,
+    channel_names: ChannelNames = None,
+    rms_max: float | None = None,
+    drop_inactive: bool = False,
+) -> Recording:
+    """Read an AG500 (headerless) or AG50x V001–V003 ``.pos`` file; positions mm, canonical axes.
+
+    Channels that are exactly zero for the whole file (empty sockets) stay in the
+    Recording as all-invalid coils listed in ``meta["inactive_channels"]`` so that
+    socket numbering is stable; ``drop_inactive=True`` removes them instead.
+    ``rms_max`` marks samples whose fit rms exceeds it as invalid.  Raw phi/theta,
+    rms and extra are kept in ``meta["extra"]``.
+    """
+    data = _read_bytes(path)
+    header = _parse_header(data, path)
+    if "Calf_Channel_0" in header.fields:
+        raise EmaFormatError(
+            path, "this is an AG50x amplitude (.amp) file (header has Calf_Channel_0); use read_amplitudes",
+            line=header.key_lines["Calf_Channel_0"],
+        )
+    raw = _frames(data, header, 7, path, "position")
+    source = "carstens-ag500-pos" if header.size == 0 else "carstens-ag50x-pos"
+    return _to_recording(raw, header.sample_rate, source=source, meta=_header_meta(header),
+                         channel_names=channel_names, rms_max=rms_max, drop_inactive=drop_inactive)
+
+
+@dataclasses.dataclass
+class Amplitudes:
+    """Raw transmitter amplitudes of a Carstens ``.amp`` file (input of a future position solver)."""
+
+    amps: np.ndarray  # (F, C, T) float64, transmitter index fastest in the file
+    sample_rate: float  # Hz
+    n_transmitters: int  # 6 for AG500, 9 for AG50x
+    calibration: np.ndarray | None  # (C, T) from Calf_Channel_i lines (AG50x), NaN rows where absent
+    header: dict[str, str]
+    source: str
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.amps.shape[0])
+
+    @property
+    def n_channels(self) -> int:
+        return int(self.amps.shape[1])
+
+
+def read_amplitudes(path: PathLike) -> Amplitudes:
+    """Read an AG500 (headerless, 12 × 6 float32 per sample) or AG50x (header, C × 9) ``.amp`` file."""
+    data = _read_bytes(path)
+    header = _parse_header(data, path)
+    n_tx = _AG500_TRANSMITTERS if header.size == 0 else _AG50X_TRANSMITTERS
+    calibration = None
+    if header.size:
+        if "Calf_Channel_0" not in header.fields:
+            raise EmaFormatError(path, "AG50x header has no Calf_Channel_0 line: not an amplitude file", line=3)
+        calibration = np.full((header.n_channels, n_tx), np.nan)
+        for key, value in header.fields.items():
+            match = re.fullmatch(r"Calf_Channel_(\d+)", key)
+            if match:
+                calibration[_calf_channel(key, value, header, n_tx, path)] = value.strip()[1:-1].split()
+    amps = _frames(data, header, n_tx, path, "amplitude")
+    return Amplitudes(
+        amps=amps, sample_rate=header.sample_rate, n_transmitters=n_tx, calibration=calibration,
+        header=dict(header.fields), source="carstens-ag500-amp" if header.size == 0 else "carstens-ag50x-amp",
+    )
+
+
+def _calf_channel(key: str, value: str, header: _Header, n_tx: int, path: PathLike) -> int:
+    """Channel index of a ``Calf_Channel_<i>=[ v1 … v9 ]`` line, after checking its syntax."""
+    ch, numbers = int(key.rsplit("_", 1)[1]), value.strip()[1:-1].split()
+    ok = value.strip().startswith("[") and value.strip().endswith("]") and len(numbers) == n_tx
+    if not (ok and all(_is_number(t) for t in numbers) and ch < header.n_channels):
+        raise EmaFormatError(path, f"expected '{key}=[ v1 … v{n_tx} ]' for a channel below "
+                             f"{header.n_channels}, got {value[:60]!r}", line=header.key_lines[key])
+    return ch
+
+
+def _header_line(key: str, value: Any) -> str:
+    text = f"{key}={value}"
+    if any(c in text for c in "\n\r\0"):
+        raise ValueError(f"header entry {key!r} contains a line break or NUL")
+    return text + "\n"
+
+
+def _rate_text(rate: float) -> str:
+    return str(int(rate)) if float(rate).is_integer() else repr(float(rate))
+
+
+def write_pos(
+    recording: Recording | np.ndarray,
+    path: PathLike,
+    *,
+    version: str = "ag500",
+    sample_rate: float | None = None,
+) -> None:
+    """Write a Carstens ``.pos``: ``version="ag500"`` (headerless, 12 channels, 200 Hz) or ``"ag50x"`` (V003).
+
+    A Recording is converted back to Carstens axes (positions and coil axes →
+    phi/theta, 0 without orientations); rms and extra come from ``meta["extra"]``
+    when present, else 0;
+    invalid samples are written as NaN, inactive channels as zeros.  Coil names
+    are not stored (``.pos`` knows only socket numbers).  AG500 output is padded
+    with all-zero channels up to 12, which read back as inactive.  An ndarray
+    ``(F, C, 7)`` is taken as raw samples already in Carstens order and axes.
+    """
+    if version not in ("ag500", "ag50x"):
+        raise ValueError(f"version must be 'ag500' or 'ag50x', got {version!r}")
+    header_fields: dict[str, str] = {}
+    if isinstance(recording, Recording):
+        raw = _recording_to_raw(recording)
+        rate = recording.sample_rate if sample_rate is None else float(sample_rate)
+        header_fields = dict(recording.meta.get("header", {})) if recording.source.startswith("carstens") else {}
+    else:
+        raw = np.asarray(recording, dtype=np.float64)
+        if raw.ndim != 3 or raw.shape[2] != 7:
+            raise ValueError(f"raw samples must have shape (F, C, 7), got {raw.shape}")
+        rate = _AG500_RATE if sample_rate is None else float(sample_rate)
+    n_frames, n_ch, _ = raw.shape
+    if version == "ag500":
+        if n_ch > _AG500_CHANNELS:
+            raise ValueError(f"an AG500 .pos holds 12 channels, got {n_ch}; use version='ag50x'")
+        if rate != _AG500_RATE:
+            raise ValueError(f"an AG500 .pos is 200 Hz by definition, got {rate:g} Hz; use version='ag50x'")
+        raw = np.concatenate([raw, np.zeros((n_frames, _AG500_CHANNELS - n_ch, 7))], axis=1)
+        head = b""
+    else:
+        if not (np.isfinite(rate) and rate > 0):
+            raise ValueError(f"sample rate must be positive, got {rate}")
+        lines = [_header_line("NumberOfChannels", n_ch), _header_line("SamplingFrequencyHz", _rate_text(rate))]
+        lines += [_header_line(k, v) for k, v in header_fields.items()
+                  if k not in ("NumberOfChannels", "SamplingFrequencyHz") and not k.startswith("Calf_")]
+        text = "".join(lines).encode("latin-1", errors="replace")
+        base = len(b"AG50xDATA_V003\n00000000\n") + len(text) + 1  # at least one NUL after the text
+        size = -(-base // 512) * 512
+        head = b"AG50xDATA_V003\n" + f"{size:08d}\n".encode() + text
+        head += b"\0" * (size - len(head))
+    with atomic_write(path, "wb") as fh:
+        fh.write(head)
+        fh.write(raw.astype("<f4").tobytes())
+
+
+def _recording_to_raw(rec: Recording) -> np.ndarray:
+    """Canonical Recording → raw Carstens samples ``(F, C, 7)`` (inverse of :func:`_to_recording`)."""
+    back = CARSTENS_TO_CANONICAL.T
+    raw = np.zeros((rec.n_frames, rec.n_coils, 7))
+    raw[..., 0:3] = to_canonical(rec.positions, back)
+    if rec.orientations is not None:
+        phi, theta = axis_to_phi_theta(to_canonical(rec.orientations, back))
+        raw[..., 3], raw[..., 4] = phi, theta
+    for k, name in ((5, "rms"), (6, "extra")):
+        values = rec.meta.get("extra", {}).get(name)
+        if values is not None and np.shape(values) == (rec.n_frames, rec.n_coils):
+            raw[..., k] = values
+    raw[..., 0:6][~rec.valid] = np.nan
+    inactive = set(rec.meta.get("inactive_channels", ()))
+    for c, name in enumerate(rec.coils):
+        if name in inactive:
+            raw[:, c] = 0.0
+    return raw
+
+
+def read_carstens_text(
+    path: PathLike,
+    *,
+    like_pos: PathLike | None = None,
+    channel_names: ChannelNames = None,
+    rms_max: float | None = None,
+    drop_inactive: bool = False,
+) -> Recording:
+    """Read a tab-separated Carstens text table (7 columns per channel in ``.pos`` order).
+
+    An optional header row ``Ch1_X Ch1_Y …`` is recognised and skipped.  The sample
+    rate and header come from ``like_pos`` (the matching ``.pos``) when given;
+    otherwise 200 Hz for 12 channels (AG500) and 250 Hz for any other count (AG50x
+    default).  The conversion to canonical axes is that of :func:`read_pos`.
+    """
+    data = _read_bytes(path)
+    try:
+        text = data.decode("ascii")
+    except UnicodeDecodeError as exc:
+        raise EmaFormatError(path, "non-ASCII byte in a numeric text table", offset=exc.start) from None
+    rows: list[list[str]] = []
+    numbers: list[int] = []
+    n_cols = None
+    for number, line in enumerate(text.split("\n"), start=1):
+        tokens = line.split()
+        if not tokens:
+            continue
+        if n_cols is None:
+            n_cols = len(tokens)
+            if n_cols % 7:
+                raise EmaFormatError(path, f"{n_cols} columns is not a multiple of 7 (fields per channel)", line=number)
+            if not _is_number(tokens[0]):
+                if not all(re.fullmatch(r"Ch\d+_\w+", t) for t in tokens):
+                    raise EmaFormatError(path, "header row must hold ChN_field labels", line=number)
+                continue
+        elif len(tokens) != n_cols:
+            raise EmaFormatError(path, f"expected {n_cols} columns, got {len(tokens)}", line=number)
+        rows.append(tokens)
+        numbers.append(number)
+    if n_cols is None:
+        raise EmaFormatError(path, "empty text table", line=1)
+    try:
+        values = np.array(rows, dtype=np.float64).reshape(len(rows), n_cols)
+    except ValueError:
+        for tokens, number in zip(rows, numbers, strict=True):
+            for col, token in enumerate(tokens, start=1):
+                if not _is_number(token):
+                    raise EmaFormatError(path, f"column {col}: {token[:20]!r} is not a number", line=number) from None
+        raise EmaFormatError(path, "unreadable numbers") from None
+    n_ch = n_cols // 7
+    meta: dict[str, Any] = {"version": "text"}
+    rate = _AG500_RATE if n_ch == _AG500_CHANNELS else 250.0
+    if like_pos is not None:
+        pos_data = _read_bytes(like_pos)
+        header = _parse_header(pos_data, like_pos)
+        if header.n_channels != n_ch:
+            raise EmaFormatError(path, f"{n_ch} channels, but {os.fspath(like_pos)} has {header.n_channels}")
+        rate, meta = header.sample_rate, _header_meta(header)
+    meta["text_file"] = os.fspath(path)
+    return _to_recording(values.reshape(len(rows), n_ch, 7), rate, source="carstens-text", meta=meta,
+                         channel_names=channel_names, rms_max=rms_max, drop_inactive=drop_inactive)
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
