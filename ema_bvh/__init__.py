@@ -1,9 +1,37 @@
 """EMA formats, the ``Recording`` model and BVH/EST writers (no Blender needed).
 
 This package never imports ``bpy``: it runs and is tested in any Python.
+
+    >>> from ema_rig.ema_bvh import read_recording, write_bvh
+    >>> rec = read_recording("fsew0_001.ema")          # any supported format
+    >>> rec.coils, rec.sample_rate, rec.positions.shape  # (F, C, 3) mm, canonical axes
+    >>> write_bvh(rec, "fsew0_001.bvh")
 """
 
+from .carstens import Amplitudes, read_amplitudes, read_carstens_text, read_pos, write_pos
 from .errors import EmaFormatError
+from .est import EstTrack, read_est, read_est_track, write_est
+from .layouts import Layout, est_to_recording
+from .ndi import read_ndi_tsv
+from .readers import FORMATS, read_recording, sniff_format
 from .recording import Recording
 
-__all__ = ["EmaFormatError", "Recording"]
+__all__ = [
+    "Amplitudes",
+    "EmaFormatError",
+    "EstTrack",
+    "FORMATS",
+    "Layout",
+    "Recording",
+    "est_to_recording",
+    "read_amplitudes",
+    "read_carstens_text",
+    "read_est",
+    "read_est_track",
+    "read_ndi_tsv",
+    "read_pos",
+    "read_recording",
+    "sniff_format",
+    "write_est",
+    "write_pos",
+]

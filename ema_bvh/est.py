@@ -1,0 +1,363 @@
+"""Edinburgh Speech Tools ``EST_Track`` files (binary and ASCII): reader and writer.
+
+Follows ``docs/formats.md`` section 1: the header is a key map (any order), the
+body is float32 records ``time, [break flag], channels`` (binary) or a token
+stream (ASCII).  Break flags (frame absent) and NaN (channel absent) are kept
+apart: ``EstTrack.breaks`` and NaN in ``EstTrack.values``.
+
+Mapping channel names onto coils lives in :mod:`.layouts`; :func:`read_est`
+does both steps and returns a Recording.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import mmap
+import os
+import re
+import sys
+import warnings
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ._atomic import atomic_write
+from .errors import EmaFormatError
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from .layouts import Layout
+    from .recording import Recording
+
+__all__ = ["EstTrack", "read_est", "read_est_track", "write_est"]
+
+MAGIC = b"EST_File"
+END = b"EST_Header_End"
+MAX_HEADER = 1 << 20  # bytes; a header without EST_Header_End in this span is an error
+NATIVE = "<" if sys.byteorder == "little" else ">"
+
+_WS = re.compile(rb"[ \t\r\n\f\v]*")
+_TOKEN = re.compile(rb"[^ \t\r\n\f\v]+")
+_CHANNEL_KEY = re.compile(r"Channel_(\d+)")
+_UINT = re.compile(r"[0-9]{1,18}")  # 18 digits: beyond any file size, below int-parse limits
+#: header keys the writers produce themselves (never copied as features)
+_STRUCTURAL = {"DataType", "ByteOrder", "NumFrames", "NumChannels", "NumAuxChannels",
+               "EqualSpace", "BreaksPresent"}
+
+
+@dataclasses.dataclass(eq=False)
+class EstTrack:
+    """One EST track: times (s), values (F, C) with NaN kept, per-frame break flags."""
+
+    times: np.ndarray
+    values: np.ndarray
+    channels: tuple[str, ...]
+    breaks: np.ndarray | None = None
+    header: dict[str, str] = dataclasses.field(default_factory=dict)
+    binary: bool = True
+    byte_order: str | None = None
+
+    def __post_init__(self) -> None:
+        self.times = np.asarray(self.times, dtype=np.float64).reshape(-1)
+        n = self.times.shape[0]
+        self.channels = tuple(str(c) for c in self.channels)
+        self.values = np.asarray(self.values, dtype=np.float64).reshape(n, len(self.channels))
+        if self.breaks is None:
+            self.breaks = np.zeros(n, dtype=bool)
+        self.breaks = np.asarray(self.breaks, dtype=bool).reshape(n)
+        self.header = dict(self.header)
+
+    @property
+    def frame_valid(self) -> np.ndarray:
+        """``(F,)`` True where the frame is present (break flag != 0)."""
+        return ~self.breaks
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.times.shape[0])
+
+
+# ---------------------------------------------------------------------- reading
+def _parse_header(head: bytes, path: str) -> tuple[dict[str, str], dict[str, int], int, int]:
+    """Header key map, key offsets, end of the EST_Header_End token, line count before the body."""
+    if not head.startswith(MAGIC):
+        raise EmaFormatError(path, "not an EST file: expected the magic 'EST_File'", offset=0)
+    pos = _WS.match(head, len(MAGIC)).end()
+    m = _TOKEN.match(head, pos)
+    ftype = m.group() if m else b""
+    if ftype not in (b"Track", b"track"):
+        raise EmaFormatError(path, f"EST file type {ftype[:40]!r} is not a track (expected 'Track')", offset=pos)
+    pos = m.end()
+    header: dict[str, str] = {}
+    offsets: dict[str, int] = {}
+    while True:
+        pos = _WS.match(head, pos).end()
+        m = _TOKEN.match(head, pos)
+        if m is None:
+            what = (f"no EST_Header_End within the first {MAX_HEADER} bytes" if len(head) > MAX_HEADER
+                    else "end of file before EST_Header_End")
+            raise EmaFormatError(path, what, offset=pos)
+        if m.group() == END:
+            return header, offsets, m.end(), head.count(b"\n", 0, m.end())
+        try:
+            key = m.group().decode("ascii")
+        except UnicodeDecodeError:
+            raise EmaFormatError(path, "header key is not ASCII text (corrupt header?)", offset=pos) from None
+        eol = head.find(b"\n", m.end())
+        if eol < 0:
+            if len(head) > MAX_HEADER:
+                raise EmaFormatError(path, f"no EST_Header_End within the first {MAX_HEADER} bytes", offset=pos)
+            eol = len(head)
+        raw = head[m.end():eol].strip(b" \t\r\f\v")
+        try:
+            value = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            value = raw.decode("latin-1")
+        header[key] = value  # a repeated key overwrites (as ST does)
+        offsets[key] = pos
+        pos = eol
+
+
+def _uint(header: dict[str, str], offsets: dict[str, int], key: str, path: str) -> int:
+    if key not in header:
+        raise EmaFormatError(path, f"header has no {key} (required)")
+    text = header[key]
+    if not _UINT.fullmatch(text):
+        raise EmaFormatError(path, f"{key} must be a non-negative integer (at most 18 digits), got {text[:40]!r}",
+                             offset=offsets[key])
+    return int(text)
+
+
+def _channel_names(header: dict[str, str], n_channels: int, path: str) -> tuple[str, ...]:
+    names: dict[int, str] = {}
+    for key, value in header.items():
+        m = _CHANNEL_KEY.fullmatch(key)  # Aux_Channel_N does not match: it never renames channel N
+        if m:
+            idx = int(m.group(1))
+            if idx >= n_channels:
+                raise EmaFormatError(path, f"header names {key} but NumChannels is {n_channels}")
+            names[idx] = value
+    return tuple(names.get(i, f"ch{i}") for i in range(n_channels))
+
+
+def read_est_track(path: str | os.PathLike) -> EstTrack:
+    """Read a binary or ASCII EST track; any malformed input raises :class:`EmaFormatError`."""
+    spath = os.fspath(path)
+    with open(spath, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        head = fh.read(MAX_HEADER + 1)
+        header, offsets, end, n_lines = _parse_header(head, spath)
+        n_frames = _uint(header, offsets, "NumFrames", spath)
+        n_channels = _uint(header, offsets, "NumChannels", spath)
+        if n_channels > max(size, 1) or (n_frames == 0 and n_channels > MAX_HEADER):
+            raise EmaFormatError(path, f"NumChannels {n_channels} is more than a {size}-byte file can hold",
+                                 offset=offsets["NumChannels"])
+        channels = _channel_names(header, n_channels, spath)
+        has_breaks = "BreaksPresent" in header  # presence alone counts (formats.md 1.2)
+        binary = header.get("DataType") == "binary"
+        if binary:
+            bo = header.get("ByteOrder")
+            order = NATIVE if bo is None else ("<" if bo == "01" else ">")
+            times, breaks, values = _read_binary(fh, spath, size, end + 1, n_frames, n_channels,
+                                                 has_breaks, order)
+        else:
+            order = None
+            fh.seek(0)
+            times, breaks, values = _read_ascii(fh.read(), spath, end, n_lines, n_frames, n_channels,
+                                                has_breaks)
+    return EstTrack(times=times, values=values, channels=channels, breaks=breaks, header=header,
+                    binary=binary, byte_order=order)
+
+
+def _byte_at(fh, offset: int) -> bytes:
+    fh.seek(offset)
+    return fh.read(1)
+
+
+def _read_binary(fh, path: str, size: int, start: int, n_frames: int, n_channels: int,
+                 has_breaks: bool, order: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """float32 records (time, [flag], channels); the payload size must match exactly."""
+    n_flag = int(has_breaks)
+    stride = 1 + n_flag + n_channels
+    record = 4 * stride
+    expected = n_frames * record
+    start = min(start, size)
+    available = size - start
+    if (available == expected + 1 and start > 0 and _byte_at(fh, start - 1) == b"\r"
+            and _byte_at(fh, start) == b"\n"):
+        warnings.warn(f"{path}: EST header has CRLF line ends; binary data taken to start at byte "
+                      f"{start + 1}, one byte later than speech_tools would", stacklevel=3)
+        start += 1
+        available -= 1
+    if available < expected:
+        whole = available // record
+        raise EmaFormatError(path, f"truncated: {n_frames} frames of {record} bytes need {expected} "
+                             f"bytes from byte {start}, the file has {available} (frame {whole} is "
+                             "incomplete)", offset=start + whole * record)
+    if available > expected:
+        raise EmaFormatError(path, f"{available - expected} unexpected bytes after the last of "
+                             f"{n_frames} frames ({record}-byte records)", offset=start + expected)
+    dtype = np.dtype(order + "f4")
+    count = n_frames * stride
+    try:  # mapping the file avoids an intermediate float32 copy (about twice as fast)
+        mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) if count else None
+    except (OSError, ValueError):
+        mm = None
+    try:
+        if mm is not None:
+            raw = np.frombuffer(mm, dtype=dtype, count=count, offset=start)
+        else:
+            fh.seek(start)
+            raw = np.fromfile(fh, dtype=dtype, count=count)
+        if raw.size != count:
+            raise ValueError
+    except ValueError:  # the file changed while we read it
+        raise EmaFormatError(path, "file shorter than its size said while reading", offset=start) from None
+    raw = raw.reshape(n_frames, stride)
+    times = raw[:, 0].astype(np.float64)
+    breaks = raw[:, 1] == 0 if has_breaks else np.zeros(n_frames, dtype=bool)
+    values = raw[:, 1 + n_flag:].astype(np.float64)
+    del raw
+    if mm is not None:
+        mm.close()
+    return times, breaks, values
+
+
+def _read_ascii(data: bytes, path: str, end: int, n_lines: int, n_frames: int, n_channels: int,
+                has_breaks: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Body as a token stream: time, [flag token, '0' = break], channel numbers, per frame."""
+    n_flag = int(has_breaks)
+    stride = 1 + n_flag + n_channels
+    body = data[end:]
+    tokens = body.split()
+    expected = n_frames * stride
+    if len(tokens) != expected:
+        if len(tokens) < expected:
+            line = n_lines + 1 + body.count(b"\n")
+            msg = (f"end of data after {len(tokens)} of {expected} values "
+                   f"({n_frames} frames × {stride})")
+        else:
+            line = _token_line(body, expected, n_lines)
+            msg = f"{len(tokens) - expected} values left over after the last of {n_frames} frames"
+        raise EmaFormatError(path, msg, line=line)
+    arr = np.array(tokens, dtype=bytes).reshape(n_frames, stride)
+    try:
+        times = arr[:, 0].astype(np.float64)
+        values = arr[:, 1 + n_flag:].astype(np.float64)
+    except ValueError:
+        for k, tok in enumerate(tokens):
+            if n_flag and k % stride == 1:
+                continue
+            try:
+                float(tok)
+            except ValueError:
+                raise EmaFormatError(path, f"expected a number, got {tok[:40]!r} (frame {k // stride})",
+                                     line=_token_line(body, k, n_lines)) from None
+        raise EmaFormatError(path, "unreadable number in the data") from None
+    breaks = arr[:, 1] == b"0" if has_breaks else np.zeros(n_frames, dtype=bool)
+    return times, breaks, values
+
+
+def _token_line(body: bytes, k: int, n_lines: int) -> int:
+    """1-based file line of token ``k`` of the body (error path only)."""
+    for i, m in enumerate(re.finditer(rb"\S+", body)):
+        if i == k:
+            return n_lines + 1 + body.count(b"\n", 0, m.start())
+    return n_lines + 1 + body.count(b"\n")
+
+
+# ---------------------------------------------------------------------- writing
+def _equal_space(track: EstTrack) -> bool:
+    if "EqualSpace" in track.header:  # keep what the source file said (ST semantics)
+        return track.header["EqualSpace"] in ("true", "1")
+    d = np.diff(track.times)
+    return bool(d.size == 0 or (np.all(np.isfinite(d)) and np.allclose(d, np.median(d), rtol=1e-4, atol=0)))
+
+
+def _check_text(text: str, what: str) -> str:
+    if "\n" in text or "\r" in text:
+        raise ValueError(f"{what} {text!r} contains a line break and cannot be written to an EST header")
+    return text.strip()
+
+
+def _as_track(obj: EstTrack | Recording, channels: Sequence[str] | None) -> EstTrack:
+    if not isinstance(obj, EstTrack):
+        from .layouts import recording_to_columns
+
+        names, values = recording_to_columns(obj)
+        breaks = ~obj.valid.any(axis=1) if obj.n_coils else np.zeros(obj.n_frames, dtype=bool)
+        obj = EstTrack(times=obj.times, values=values, channels=names, breaks=breaks,
+                       header={"units": "mm"})
+    if channels is not None:
+        idx = []
+        for name in channels:
+            if name not in obj.channels:
+                raise KeyError(f"no channel {name!r}; channels are {list(obj.channels)}")
+            idx.append(obj.channels.index(name))
+        obj = dataclasses.replace(obj, values=obj.values[:, idx], channels=tuple(channels))
+    return obj
+
+
+def _channel_lines(track: EstTrack) -> list[str]:
+    return [f"Channel_{i} {_check_text(n, 'channel name')}\n" for i, n in enumerate(track.channels)]
+
+
+def write_est(obj: EstTrack | Recording, path: str | os.PathLike, binary: bool = True,
+              channels: Sequence[str] | None = None, byte_order: str = "<") -> None:
+    """Write an EstTrack or a Recording as an EST track (float32 binary or ASCII).
+
+    Binary output has exactly the header of speech_tools' ``save_est_binary_ts``
+    (extra header features are dropped, as ST does); ``byte_order='>'`` writes
+    big-endian data with ``ByteOrder 10``.  ASCII output follows ``save_est_ts``
+    (time ``%f`` when that keeps float32 precision, values ``%.9g``) and keeps
+    extra features after the channel lines.  A Recording becomes the columns of
+    :func:`.layouts.recording_to_columns` (positions in mm), frames where no
+    coil is valid get break flag 0, and the ASCII header carries ``units mm``.
+    ``channels`` optionally selects and orders the columns written.
+    """
+    if byte_order not in ("<", ">"):
+        raise ValueError(f"byte_order must be '<' or '>', got {byte_order!r}")
+    track = _as_track(obj, channels)
+    n_frames, n_channels = track.values.shape
+    eq = int(_equal_space(track))
+    lines = _channel_lines(track)
+    if binary:
+        head = ["EST_File Track\n", "DataType binary\n", f"ByteOrder {'01' if byte_order == '<' else '10'}\n",
+                f"NumFrames {n_frames}\n", f"NumChannels {n_channels}\n", f"EqualSpace {eq}\n",
+                "BreaksPresent true\n", "CommentChar ;\n", "\n", *lines, "EST_Header_End\n"]
+        rec = np.empty((n_frames, 2 + n_channels), dtype=np.dtype(byte_order + "f4"))
+        rec[:, 0] = track.times
+        rec[:, 1] = np.where(track.breaks, 0.0, 1.0)
+        rec[:, 2:] = track.values
+        with atomic_write(path, "wb") as fh:
+            fh.write("".join(head).encode("utf-8"))
+            fh.write(rec.tobytes())
+        return
+    features = []
+    for key, value in track.header.items():
+        if key in _STRUCTURAL or "Channel_" in key or key == "EST_File":
+            continue  # written by us, or would rename channels when read by ST
+        if not _TOKEN.fullmatch(key.encode("utf-8")) or key == END.decode():
+            raise ValueError(f"header key {key!r} cannot be written to an EST header")
+        features.append(f"{key} {_check_text(str(value), 'header value')}\n")
+    head = ["EST_File Track\n", "DataType ascii\n", f"NumFrames {n_frames}\n", f"NumChannels {n_channels}\n",
+            "NumAuxChannels 0\n", f"EqualSpace {eq}\n", "BreaksPresent true\n", *lines, *features,
+            "EST_Header_End\n"]
+    t32 = track.times.astype(np.float32)
+    tfmt = "%f" if np.array_equal(np.round(track.times, 6).astype(np.float32), t32, equal_nan=True) else "%.9g"
+    row = tfmt + "\t%s \t" + "%.9g " * n_channels + "\n"
+    flags = np.where(track.breaks, "0", "1").tolist()
+    body = [row % (t, f, *v) for t, f, v in zip(track.times.tolist(), flags, track.values.tolist(), strict=True)]
+    with atomic_write(path, "w") as fh:
+        fh.write("".join(head))
+        fh.write("".join(body))
+
+
+def read_est(path: str | os.PathLike, layout: str | os.PathLike | Layout | None = None, units: str | None = None,
+             sample_rate: float | None = None) -> Recording:
+    """Read an EST file straight into a Recording (see :func:`.layouts.est_to_recording`)."""
+    from .layouts import est_to_recording
+
+    return est_to_recording(read_est_track(path), layout=layout, units=units, path=path,
+                            sample_rate=sample_rate)

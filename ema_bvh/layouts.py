@@ -1,0 +1,443 @@
+"""Channel layouts: which EST channels hold which coil's position, orientation and extras.
+
+Presets (``docs/formats.md`` sections 2-4):
+
+* ``generic``: ``<coil>_<component>``; ``x y z`` or ``px py pz`` position,
+  ``ox oy oz`` coil axis, anything else (``rms``, ``phi`` …) goes to
+  ``meta["extra"][component]``.  Canonical axes, default unit **mm**.
+* ``mngu0``: the same names (``T1_px`` …, ``T1_ox`` …), default unit **cm**.
+* ``mocha``: midsagittal ``tt_x tt_y`` pairs, unit 0.01 mm, mocha x (backwards)
+  → canonical y, mocha y (up) → canonical z, lateral 0; ``****`` dropped.
+* ``artk``: Carstens ``Ch1_X … Ch1_phi Ch1_theta Ch1_RMS Ch1_Extra`` in mm and
+  degrees, Carstens axes.
+* a TOML mapping file (see :meth:`Layout.from_toml`) or a :class:`Layout`.
+
+Auto-detection (``layout=None``): ``****`` channels or only ``_x``/``_y`` pairs
+→ mocha; ``ChN_X`` → artk; any ``_px`` → mngu0; otherwise generic.
+
+Units: ``units=`` argument, else the mapping file's ``units``, else a header
+key ``units`` (any case), else the preset default.  For mngu0 names the sources
+disagree (cm is most likely), so without any of those the unit is decided from
+the data range: coils a median of < 20 units apart are in cm, else mm.  A file
+written by :func:`.est.write_est` from a Recording (mm, ``_px`` names) therefore
+reads back in mm without options.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import tomllib
+import warnings
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from .axes import CARSTENS_TO_CANONICAL, MOCHA_TO_CANONICAL, normalize, phi_theta_to_axis
+from .errors import EmaFormatError
+from .est import EstTrack
+from .recording import Recording
+
+__all__ = ["PRESETS", "CoilSpec", "Layout", "detect_layout", "est_to_recording", "recording_to_columns",
+           "unit_scale"]
+
+PRESETS = ("generic", "mngu0", "mocha", "artk")
+_UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "0.01mm": 0.01, "10um": 0.01, "10µm": 0.01}
+_POS = {"x": 0, "y": 1, "z": 2, "px": 0, "py": 1, "pz": 2}
+_ORI = {"ox": 0, "oy": 1, "oz": 2}
+_ARTK = re.compile(r"(ch\d+)_(x|y|z|phi|theta|rms|extra)", re.IGNORECASE)
+_AXIS = re.compile(r"([+-]?)([xyz])")
+
+
+def unit_scale(units: str) -> float:
+    """Millimetres per unit for ``mm``, ``cm``, ``m``, ``0.01mm`` (= ``10um``)."""
+    key = str(units).strip().lower().replace(" ", "")
+    if key not in _UNITS:
+        raise ValueError(f"unknown unit {units!r}; expected one of {sorted(_UNITS)}")
+    return _UNITS[key]
+
+
+def _matrix_to_axes(m: np.ndarray) -> tuple[str, str, str]:
+    """Signed-permutation matrix (canonical = M @ file) → axes spec such as ('y', '-x', 'z')."""
+    out = []
+    for row in np.asarray(m):
+        j = int(np.argmax(np.abs(row)))
+        out.append(("-" if row[j] < 0 else "") + "xyz"[j])
+    return tuple(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class CoilSpec:
+    """Channel names of one coil: position in file axes (2 or 3), axis vector or phi/theta, extras."""
+
+    position: tuple[str, ...]
+    orientation: tuple[str, str, str] | None = None
+    angles: tuple[str, str] | None = None  # Carstens phi, theta in degrees
+    extra: tuple[tuple[str, str], ...] = ()  # (meta["extra"] name, channel)
+
+
+@dataclasses.dataclass
+class Layout:
+    """How a track's channels become coils.
+
+    ``axes[i]`` names the (signed) file axis that gives canonical axis i, e.g.
+    ``("x", "-y", "z")``.  ``units`` (if set) wins over the file header;
+    ``default_units`` applies when neither the caller nor the header says.
+    """
+
+    name: str
+    coils: dict[str, CoilSpec]
+    units: str | None = None
+    default_units: str = "mm"
+    axes: tuple[str, str, str] = ("x", "y", "z")
+    dimensions: int = 3
+    sample_rate: float | None = None  # nominal rate, used when the times cannot tell
+    source: str | None = None  # the mapping file, for error messages
+
+    def permutation(self) -> tuple[np.ndarray, np.ndarray]:
+        """(file axis index, sign) for each canonical axis."""
+        idx, sign = [], []
+        for a in self.axes:
+            m = _AXIS.fullmatch(str(a).strip().lower())
+            if m is None:
+                raise EmaFormatError(self.source, f"axes entry {a!r} is not one of x, y, z, -x, -y, -z")
+            idx.append("xyz".index(m.group(2)))
+            sign.append(-1.0 if m.group(1) == "-" else 1.0)
+        if sorted(idx) != [0, 1, 2]:
+            raise EmaFormatError(self.source, f"axes {list(self.axes)} must use each of x, y, z once")
+        return np.array(idx), np.array(sign)
+
+    @classmethod
+    def from_toml(cls, path: str | os.PathLike) -> Layout:
+        """Read a mapping file::
+
+            units = "mm"              # mm, cm, m, 0.01mm (optional; default: header, else mm)
+            axes = ["x", "-y", "z"]   # file axis giving canonical x, y, z (optional)
+            sample_rate = 250         # Hz, only used for files of fewer than 2 frames (optional)
+            [coils.T1]
+            position = ["TT_x", "TT_y", "TT_z"]       # 2 names = midsagittal (file z = 0)
+            orientation = ["TT_ox", "TT_oy", "TT_oz"] # or: angles = ["TT_phi", "TT_theta"]
+            extra = { rms = "TT_rms" }
+        """
+        spath = os.fspath(path)
+        try:
+            with open(spath, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise EmaFormatError(spath, "layout mapping file not found") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            m = re.search(r"line (\d+)", str(exc))
+            raise EmaFormatError(spath, f"not valid TOML: {exc}", line=int(m.group(1)) if m else None) from None
+        return cls.from_dict(data, source=spath)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str | None = None) -> Layout:
+        """Build a Layout from the parsed TOML schema of :meth:`from_toml`; errors name ``source``."""
+        def fail(msg: str) -> EmaFormatError:
+            return EmaFormatError(source, msg)
+
+        unknown = set(data) - {"name", "units", "axes", "sample_rate", "coils"}
+        if unknown:
+            raise fail(f"unknown top-level keys {sorted(unknown)}")
+        units = data.get("units")
+        if units is not None:
+            try:
+                unit_scale(units)
+            except ValueError as exc:
+                raise fail(str(exc)) from None
+        axes = data.get("axes", ["x", "y", "z"])
+        if not (isinstance(axes, list) and len(axes) == 3 and all(isinstance(a, str) for a in axes)):
+            raise fail("axes must be a list of three strings such as [\"x\", \"-y\", \"z\"]")
+        rate = data.get("sample_rate")
+        if rate is not None and not (isinstance(rate, int | float) and rate > 0):
+            raise fail(f"sample_rate must be a positive number, got {rate!r}")
+        coils_in = data.get("coils")
+        if not isinstance(coils_in, dict) or not coils_in:
+            raise fail("no [coils.<name>] tables")
+
+        def names(value: Any, n: tuple[int, ...], what: str) -> tuple[str, ...]:
+            if not (isinstance(value, list) and len(value) in n and all(isinstance(v, str) for v in value)):
+                raise fail(f"{what} must be a list of {' or '.join(map(str, n))} channel names")
+            return tuple(v.strip() for v in value)
+
+        coils: dict[str, CoilSpec] = {}
+        for coil, spec in coils_in.items():
+            bad = set(spec) - {"position", "orientation", "angles", "extra"} if isinstance(spec, dict) else None
+            if bad or bad is None or "position" not in spec or {"orientation", "angles"} <= set(spec):
+                raise fail(f"coils.{coil} must be a table with position and at most one of orientation or "
+                           f"angles (plus extra); unknown keys: {sorted(bad or [])}")
+            extra = spec.get("extra", {})
+            if not (isinstance(extra, dict) and all(isinstance(v, str) for v in extra.values())):
+                raise fail(f"coils.{coil}.extra must map names to channel names")
+            opt = {k: names(spec[k], (n,), f"coils.{coil}.{k}") for k, n in (("orientation", 3), ("angles", 2))
+                   if k in spec}
+            coils[str(coil)] = CoilSpec(position=names(spec["position"], (2, 3), f"coils.{coil}.position"),
+                                        extra=tuple((str(k), v.strip()) for k, v in extra.items()), **opt)
+        dims = 2 if all(len(c.position) == 2 for c in coils.values()) else 3
+        layout = cls(name=str(data.get("name", source or "mapping")), coils=coils, units=units,
+                     axes=tuple(axes), dimensions=dims, sample_rate=rate, source=source)
+        layout.permutation()  # validate now
+        return layout
+
+
+# ------------------------------------------------------------------ presets
+def _split(name: str) -> tuple[str, str] | None:
+    coil, sep, comp = name.rpartition("_")
+    return (coil, comp) if sep and coil and comp else None
+
+
+def detect_layout(channels: Sequence[str]) -> str:
+    """Preset name for these channel names (see the module docstring)."""
+    names = [c.strip() for c in channels]
+    if "****" in names:
+        return "mocha"
+    if any(_ARTK.fullmatch(n) and n.lower().endswith("_x") for n in names):
+        return "artk"
+    if any(n.endswith("_px") for n in names):
+        return "mngu0"
+    parts = [_split(n) for n in names]
+    if parts and all(p is not None and p[1] in ("x", "y") for p in parts):
+        coils = {p[0] for p in parts}
+        if all((c, "x") in parts and (c, "y") in parts for c in coils):
+            return "mocha"
+    return "generic"
+
+
+def _generic(channels: Sequence[str], path: Any, name: str) -> tuple[Layout, list[str]]:
+    found: dict[str, dict[str, Any]] = {}
+    ignored: list[str] = []
+    for ch in channels:
+        parts = _split(ch)
+        if parts is None:
+            ignored.append(ch)
+            continue
+        coil, comp = parts
+        entry = found.setdefault(coil, {"pos": [None] * 3, "ori": [None] * 3, "extra": {}})
+        key = comp.lower()
+        slot, k = (entry["pos"], _POS[key]) if key in _POS else (entry["ori"], _ORI[key]) if key in _ORI \
+            else (None, None)
+        if slot is None:
+            if comp in entry["extra"]:
+                raise EmaFormatError(path, f"coil {coil!r} has two {comp!r} channels")
+            entry["extra"][comp] = ch
+        elif slot[k] is not None:
+            raise EmaFormatError(path, f"channels {slot[k]!r} and {ch!r} both give coil {coil!r} axis {'xyz'[k]}")
+        else:
+            slot[k] = ch
+    coils: dict[str, CoilSpec] = {}
+    for coil, e in found.items():
+        if all(p is None for p in e["pos"]):
+            ignored += [*(o for o in e["ori"] if o), *e["extra"].values()]
+            continue
+        for what, chans in (("position", e["pos"]), ("orientation", e["ori"])):
+            if any(c is None for c in chans) and (what == "position" or any(chans)):
+                miss = [f"{coil}_{'xyz'[i]}" for i, c in enumerate(chans) if c is None]
+                raise EmaFormatError(path, f"coil {coil!r} has an incomplete {what}: no channel for {miss} "
+                                     "(midsagittal data: use layout='mocha' or a mapping file)")
+        coils[coil] = CoilSpec(position=tuple(e["pos"]), orientation=tuple(e["ori"]) if e["ori"][0] else None,
+                               extra=tuple(e["extra"].items()))
+    units = "cm" if name == "mngu0" else "mm"
+    return Layout(name=name, coils=coils, default_units=units, sample_rate=200.0 if name == "mngu0" else None,
+                  source=None), ignored
+
+
+def _group(channels: Sequence[str], pattern: re.Pattern) -> tuple[dict[str, dict[str, str]], list[str]]:
+    """{coil: {lower-case component: channel}} for names matching ``(coil)_(component)``."""
+    found: dict[str, dict[str, str]] = {}
+    ignored = []
+    for ch in channels:
+        m = pattern.fullmatch(ch)
+        if m:
+            found.setdefault(m.group(1), {})[m.group(2).lower()] = ch
+        else:
+            ignored.append(ch)
+    return found, ignored
+
+
+def _mocha(channels: Sequence[str]) -> tuple[Layout, list[str]]:
+    found, ignored = _group(channels, re.compile(r"(.+)_([xy])", re.IGNORECASE))
+    coils = {c: CoilSpec(position=(p["x"], p["y"])) for c, p in found.items() if len(p) == 2}
+    ignored += [ch for c, p in found.items() if c not in coils for ch in p.values()]
+    return Layout(name="mocha", coils=coils, default_units="0.01mm", axes=_matrix_to_axes(MOCHA_TO_CANONICAL),
+                  dimensions=2, sample_rate=500.0), ignored
+
+
+def _artk(channels: Sequence[str], path: Any) -> tuple[Layout, list[str]]:
+    found, ignored = _group(channels, _ARTK)
+    coils = {}
+    for coil, f in found.items():
+        miss = [f"{coil}_{k.upper()}" for k in "xyz" if k not in f]
+        if miss:
+            raise EmaFormatError(path, f"Carstens coil {coil!r} has no channel {miss}")
+        angles = (f["phi"], f["theta"]) if "phi" in f and "theta" in f else None
+        extra = tuple((k, f[k]) for k in ("rms", "extra") if k in f)
+        coils[coil] = CoilSpec(position=(f["x"], f["y"], f["z"]), angles=angles, extra=extra)
+    return Layout(name="artk", coils=coils, default_units="mm", axes=_matrix_to_axes(CARSTENS_TO_CANONICAL),
+                  sample_rate=200.0), ignored
+
+
+def _resolve(layout: str | os.PathLike | Layout | None, channels: Sequence[str], path: Any):
+    if isinstance(layout, Layout):
+        return layout, []
+    channels = [c.strip() for c in channels]
+    name = detect_layout(channels) if layout is None else layout
+    if name in ("generic", "mngu0"):
+        return _generic(channels, path, name)
+    if name == "mocha":
+        return _mocha(channels)
+    if name == "artk":
+        return _artk(channels, path)
+    if isinstance(name, os.PathLike) or str(name).lower().endswith(".toml") or os.path.isfile(str(name)):
+        return Layout.from_toml(name), []
+    raise EmaFormatError(path, f"unknown layout {name!r}; expected one of {list(PRESETS)}, a .toml mapping "
+                         "file or a Layout")
+
+
+# ------------------------------------------------------------------ conversion
+def _header_units(header: Mapping[str, str]) -> str | None:
+    for key, value in header.items():
+        if key.lower() == "units":
+            return value
+    return None
+
+
+def _sample_rate(times: np.ndarray, layout: Layout, path: Any) -> float:
+    if times.size >= 2:
+        d = np.diff(times)
+        step = float(np.median(d))
+        if np.all(np.abs(d - step) <= 0.01 * step):  # evenly spaced: average out float32 rounding
+            step = float(times[-1] - times[0]) / (times.size - 1)
+        if np.isfinite(step) and step > 0:
+            rate = 1.0 / step
+            return float(round(rate)) if abs(rate - round(rate)) <= 1e-4 * rate else rate
+    if layout.sample_rate:
+        return float(layout.sample_rate)
+    raise EmaFormatError(path, f"cannot infer the sample rate from {times.size} frame(s); pass sample_rate=")
+
+
+def _units_from_spread(positions: np.ndarray) -> str:
+    """"cm" or "mm" for mngu0-style data, from the typical distance between coils.
+
+    Coils on tongue, lips, jaw and head lie some 15-130 mm apart, so a median
+    pairwise distance under 20 can only be centimetres.
+    """
+    sample = positions[:: max(1, positions.shape[0] // 200)]
+    if sample.shape[1] < 2:
+        return "cm"
+    diffs = sample[:, :, None, :] - sample[:, None, :, :]
+    dist = np.linalg.norm(diffs, axis=-1)
+    iu = np.triu_indices(sample.shape[1], k=1)
+    values = dist[:, iu[0], iu[1]]
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return "cm"
+    return "cm" if float(np.median(values)) < 20.0 else "mm"
+
+
+def est_to_recording(track: EstTrack, layout: str | os.PathLike | Layout | None = None,
+                     units: str | None = None, path: str | os.PathLike | None = None,
+                     sample_rate: float | None = None) -> Recording:
+    """Map a track's channels onto coils (canonical axes, mm) as a Recording (source ``"est"``).
+
+    A sample is valid when its frame is not a break and its position (and axis)
+    is finite.  Units: ``units=`` > mapping-file ``units`` > header ``units`` >
+    preset default (generic mm, mngu0 cm, mocha 0.01 mm, artk mm).  ``path`` only
+    names the file in error messages; ``sample_rate`` overrides the rate taken
+    from the time steps (needed for a generic file of fewer than 2 frames).
+    """
+    lay, ignored = _resolve(layout, track.channels, path)
+    where = lay.source or path
+    by_name: dict[str, list[int]] = {}
+    for i, ch in enumerate(track.channels):
+        by_name.setdefault(ch.strip(), []).append(i)
+
+    def col(name: str, coil: str, what: str) -> np.ndarray:
+        hits = by_name.get(name, [])
+        if len(hits) != 1:
+            problem = "is not in" if not hits else f"appears {len(hits)} times in"
+            src = f" {os.fspath(path)}" if path is not None else " the track"
+            raise EmaFormatError(where, f"channel {name!r} (coil {coil} {what}) {problem}{src}; channels are "
+                                 f"{list(track.channels)[:40]}")
+        return track.values[:, hits[0]]
+
+    if not lay.coils:
+        raise EmaFormatError(path, f"layout {lay.name!r} finds no coils in channels {list(track.channels)[:40]}")
+    n, names = track.n_frames, list(lay.coils)
+    perm, sign = lay.permutation()
+    file_pos = np.zeros((n, len(names), 3))
+    has_ori = [s.orientation is not None or s.angles is not None for s in lay.coils.values()]
+    file_ori = np.full((n, len(names), 3), np.nan) if all(has_ori) else None
+    if any(has_ori) and not all(has_ori):
+        warnings.warn(f"{where}: only some coils have orientation channels; orientations dropped", stacklevel=2)
+    extra_names = list(dict.fromkeys(k for s in lay.coils.values() for k, _ in s.extra))
+    extra = {k: np.full((n, len(names)), np.nan) for k in extra_names}
+    for c, (coil, spec) in enumerate(lay.coils.items()):
+        for k, ch in enumerate(spec.position):
+            file_pos[:, c, k] = col(ch, coil, "position")
+        if file_ori is not None and spec.orientation is not None:
+            for k, ch in enumerate(spec.orientation):
+                file_ori[:, c, k] = col(ch, coil, "orientation")
+        elif file_ori is not None:
+            file_ori[:, c] = phi_theta_to_axis(col(spec.angles[0], coil, "phi"), col(spec.angles[1], coil, "theta"))
+        for key, ch in spec.extra:
+            extra[key][:, c] = col(ch, coil, f"extra {key!r}")
+
+    unit, unit_from = next((u, f) for u, f in ((units, "argument"), (lay.units, "layout"),
+                                               (_header_units(track.header), "header"),
+                                               (lay.default_units, "preset")) if u is not None)
+    if unit_from == "preset" and lay.name == "mngu0":
+        # formats.md 2.1: sources disagree on mngu0's unit; decide from the data range.
+        unit, unit_from = _units_from_spread(file_pos), "data range"
+    try:
+        scale = unit_scale(unit)
+    except ValueError as exc:
+        raise EmaFormatError(path if unit_from == "header" else where, str(exc)) from None
+    positions = file_pos[..., perm] * sign * scale
+    orientations = None if file_ori is None else normalize(file_ori[..., perm] * sign)
+    valid = ~track.breaks[:, None] & np.isfinite(positions).all(axis=-1)
+    if n > 1 and not np.all(np.diff(track.times) > 0):
+        bad = int(np.argmin(np.diff(track.times) > 0)) + 1
+        raise EmaFormatError(path, f"times must increase: frame {bad} has t = {track.times[bad]!r} after "
+                             f"{track.times[bad - 1]!r}")
+    rate = float(sample_rate) if sample_rate is not None else _sample_rate(track.times, lay, path)
+    meta = {"units": str(unit).strip(), "units_from": unit_from, "layout": lay.name,
+            "header": dict(track.header), "dimensions": lay.dimensions, "extra": extra}
+    if ignored:
+        meta["ignored_channels"] = ignored
+    if path is not None:
+        meta["path"] = os.fspath(path)
+    try:
+        return Recording(coils=tuple(names), times=track.times, positions=positions, orientations=orientations,
+                         valid=valid, sample_rate=rate, source="est", meta=meta)
+    except ValueError as exc:
+        raise EmaFormatError(path, str(exc)) from None
+
+
+def recording_to_columns(rec: Recording) -> tuple[tuple[str, ...], np.ndarray]:
+    """EST columns of a Recording: per coil ``_px _py _pz`` (mm), ``_ox _oy _oz``, ``_<extra>``.
+
+    Positions and axes of invalid samples are NaN; extras are written as they are.
+    """
+    names: list[str] = []
+    cols: list[np.ndarray] = []
+    inv = ~rec.valid
+    extras = rec.meta.get("extra", {}) or {}
+    for c, coil in enumerate(rec.coils):
+        groups = [("p", rec.positions)] + ([("o", rec.orientations)] if rec.orientations is not None else [])
+        for prefix, arr in groups:
+            for k, ax in enumerate("xyz"):
+                v = arr[:, c, k].copy()
+                v[inv[:, c]] = np.nan
+                names.append(f"{coil}_{prefix}{ax}")
+                cols.append(v)
+        for key, arr in extras.items():
+            arr = np.asarray(arr, dtype=np.float64)
+            if arr.shape != (rec.n_frames, rec.n_coils):
+                raise ValueError(f"meta['extra'][{key!r}] has shape {arr.shape}, expected "
+                                 f"{(rec.n_frames, rec.n_coils)}")
+            names.append(f"{coil}_{key}")
+            cols.append(arr[:, c])
+    values = np.stack(cols, axis=1) if cols else np.zeros((rec.n_frames, 0))
+    return tuple(names), values
