@@ -36,6 +36,14 @@ def fixtures_dir() -> Path:
     return FIXTURES
 
 
+@pytest.fixture(scope="session")
+def synthetic():
+    """(Recording, GroundTruth) of the built-in speaker: 3 s, 200 Hz, seed 0. Read-only."""
+    from ema_rig.ema_bvh.synth import synthetic_speaker
+
+    return synthetic_speaker()
+
+
 @pytest.fixture
 def bpy():
     bpy = pytest.importorskip("bpy")
