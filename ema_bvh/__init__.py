@@ -8,6 +8,7 @@ This package never imports ``bpy``: it runs and is tested in any Python.
     >>> write_bvh(rec, "fsew0_001.bvh")
 """
 
+from .bvh import BvhWriteReport, read_bvh, write_bvh
 from .carstens import Amplitudes, read_amplitudes, read_carstens_text, read_pos, write_pos
 from .errors import EmaFormatError
 from .est import EstTrack, read_est, read_est_track, write_est
@@ -18,6 +19,7 @@ from .recording import Recording
 
 __all__ = [
     "Amplitudes",
+    "BvhWriteReport",
     "EmaFormatError",
     "EstTrack",
     "FORMATS",
@@ -25,6 +27,7 @@ __all__ = [
     "Recording",
     "est_to_recording",
     "read_amplitudes",
+    "read_bvh",
     "read_carstens_text",
     "read_est",
     "read_est_track",
@@ -32,6 +35,7 @@ __all__ = [
     "read_pos",
     "read_recording",
     "sniff_format",
+    "write_bvh",
     "write_est",
     "write_pos",
 ]

@@ -204,7 +204,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             for info in infos:
                 _print_info(info)
-    elif len(jobs) > 1 or failed:
+    elif len(jobs) > 1:
         print(f"{PROG}: {len(jobs) - failed} of {len(jobs)} files converted", file=sys.stderr)
     return 1 if failed else 0
 
