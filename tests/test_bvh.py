@@ -8,11 +8,12 @@ import warnings
 
 import numpy as np
 import pytest
-from ema_rig.ema_bvh import EmaFormatError, Recording, bvh_write
-from ema_rig.ema_bvh.bvh import BVH_TO_CANONICAL, CANONICAL_TO_BVH, read_bvh, write_bvh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
+
+from ema_rig.ema_bvh import EmaFormatError, Recording, bvh_write
+from ema_rig.ema_bvh.bvh import BVH_TO_CANONICAL, CANONICAL_TO_BVH, read_bvh, write_bvh
 
 
 # ------------------------------------------------------------------ helpers

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from ema_rig.ema_bvh import Recording
 from ema_rig.ema_bvh.bvh import read_bvh, write_bvh
 

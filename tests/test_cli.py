@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+
 from ema_rig.ema_bvh import cli
 from ema_rig.ema_bvh.bvh import read_bvh
 from ema_rig.ema_bvh.synth import synthetic_recording

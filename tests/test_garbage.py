@@ -65,7 +65,7 @@ def test_mutated_files_raise_only_ema_format_error(name, fixtures_dir, tmp_path)
         except EmaFormatError as exc:
             errors += 1
             assert name in str(exc), f"{label}: error does not name the file: {exc}"
-        except Exception as exc:  # noqa: BLE001 - the point of the test
+        except Exception as exc:
             pytest.fail(f"{name}, {label}: {type(exc).__name__} escaped: {exc}")
         finally:
             _, peak = tracemalloc.get_traced_memory()

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
 from ema_rig.ema_bvh.axes import CARSTENS_TO_CANONICAL, MOCHA_TO_CANONICAL, phi_theta_to_axis
 from ema_rig.ema_bvh.errors import EmaFormatError
 from ema_rig.ema_bvh.est import EstTrack, read_est, read_est_track, write_est
@@ -15,8 +18,6 @@ from ema_rig.ema_bvh.layouts import (
     unit_scale,
 )
 from ema_rig.ema_bvh.recording import Recording
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 
 def track(channels, values, rate=200.0, breaks=None, header=None) -> EstTrack:

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+
 from ema_rig.ema_bvh.axes import quaternion_to_matrix
 from ema_rig.ema_bvh.errors import EmaFormatError
 from ema_rig.ema_bvh.ndi import read_ndi_tsv

@@ -7,6 +7,7 @@ import wave
 
 import numpy as np
 import pytest
+
 from ema_rig.ema_bvh import Recording
 from ema_rig.ema_bvh.synth import (
     COILS,
