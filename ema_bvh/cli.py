@@ -70,6 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--single-root", action="store_true", help="dummy-root layout for single-skeleton readers")
     ap.add_argument("--scale", type=float, default=1.0, help="multiply positions (default 1.0: millimetres)")
+    ap.add_argument("--keep-empty", action="store_true",
+                    help="also write coils that have no valid sample (unused sockets), as zeros")
     ap.add_argument("--jobs", type=int, default=1, help="files converted in parallel (default 1)")
     ap.add_argument("--info", action="store_true", help="describe the inputs instead of converting")
     ap.add_argument("--json", action="store_true", help="with --info: print JSON")
@@ -121,6 +123,8 @@ def _run_job(job: Job, opts: dict) -> Outcome:
                 info["file"] = job.source
                 return Outcome(job.source, None, True, info=info,
                                warnings=tuple(str(w.message) for w in wlist))
+            if not opts["keep_empty"]:
+                rec = _drop_never_valid(rec)
             write_bvh(rec, job.output, rotation=opts["rotation"], single_root=opts["single_root"],
                       scale=opts["scale"])
             caught = [str(w.message) for w in wlist]
@@ -131,6 +135,17 @@ def _run_job(job: Job, opts: dict) -> Outcome:
     except OSError as exc:
         return Outcome(job.source, job.output, False, f"{job.source}: {exc.strerror or exc}")
     return Outcome(job.source, job.output, True, warnings=tuple(caught))
+
+
+def _drop_never_valid(rec):
+    """Leave out coils without a single valid sample (unused sockets, empty sensors)."""
+    keep = [c for c, ok in zip(rec.coils, rec.valid.any(axis=0), strict=True) if ok]
+    if len(keep) == rec.n_coils or not keep:
+        return rec
+    dropped = [c for c in rec.coils if c not in keep]
+    warnings.warn(f"left out {len(dropped)} coils without valid samples: {', '.join(dropped)} "
+                  "(--keep-empty writes them)", stacklevel=2)
+    return rec.select(keep)
 
 
 def _plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> list[Job]:
@@ -172,6 +187,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "single_root": args.single_root,
         "scale": args.scale,
         "info": args.info,
+        "keep_empty": args.keep_empty,
     }
 
     from tqdm import tqdm

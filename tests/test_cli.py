@@ -73,3 +73,18 @@ def test_usage_errors_exit_2(tmp_path):
     with pytest.raises(SystemExit) as exc:
         cli.main(["a.ema", "b.ema", "-o", "x.bvh"])
     assert exc.value.code == 2
+
+
+def test_never_valid_coils_left_out_unless_asked(tmp_path, capsys):
+    from ema_rig.ema_bvh.est import write_est
+
+    rec = synthetic_recording(duration_s=0.2)
+    valid = rec.valid.copy()
+    valid[:, rec.index("nose")] = False
+    src = tmp_path / "gappy.ema"
+    write_est(rec.replace(valid=valid), src)
+    assert cli.main([str(src), "-o", str(tmp_path / "a.bvh")]) == 0
+    assert "nose" in capsys.readouterr().err
+    assert "nose" not in read_bvh(tmp_path / "a.bvh").coils
+    assert cli.main([str(src), "-o", str(tmp_path / "b.bvh"), "--keep-empty"]) == 0
+    assert "nose" in read_bvh(tmp_path / "b.bvh").coils
