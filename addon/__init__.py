@@ -1,1 +1,32 @@
-"""Blender operators, panels and properties: thin glue over :mod:`ema_rig.rigging`."""
+"""Blender operators, panels and properties: thin glue over :mod:`ema_rig.rigging`.
+
+Everything the add-on registers is listed once, in :data:`CLASSES` (property
+groups first, so the PointerProperty types exist before the classes using them).
+"""
+
+from __future__ import annotations
+
+import bpy
+
+from . import ops_import, panel, props
+
+CLASSES: tuple[type, ...] = (
+    *props.CLASSES,
+    *ops_import.CLASSES,
+    *panel.CLASSES,
+)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    props.register_properties()
+    ops_import.register_menus()
+
+
+def unregister() -> None:
+    ops_import.unregister_menus()
+    props.unregister_properties()
+    for cls in reversed(CLASSES):
+        if getattr(cls, "is_registered", False):
+            bpy.utils.unregister_class(cls)

@@ -1,0 +1,90 @@
+"""Time BVH → Blender: Blender's ``import_anim.bvh`` (ARMATURE) against ``read_bvh`` + ``add_recording``.
+
+Run: ``python benchmarks/bench_import.py [--coils 10] [--frames 20000]``.  Both
+paths run in one process on the same file, each on a fresh empty scene; ours
+includes parsing the text.  Target: ours at least 20× faster.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ema_rig.ema_bvh import Recording
+
+
+def synthetic(n_coils: int, n_frames: int, rate: float = 200.0) -> Recording:
+    """A recording of the requested size: the synthetic speaker when it fits, else smooth noise."""
+    try:
+        from ema_rig.ema_bvh.synth import synthetic_recording
+
+        rec = synthetic_recording(duration_s=n_frames / rate, sample_rate=rate)
+        if rec.n_coils >= n_coils and rec.n_frames == n_frames:
+            return rec.select(rec.coils[:n_coils])
+    except ImportError:
+        pass
+    rng = np.random.default_rng(0)
+    t = np.arange(n_frames) / rate
+    phase = rng.uniform(0, 2 * np.pi, (1, n_coils, 3))
+    pos = 20 * np.sin(2 * np.pi * 3 * t[:, None, None] + phase)
+    axes = np.stack([np.sin(t)[:, None] * np.ones(n_coils), np.zeros((n_frames, n_coils)),
+                     np.cos(t)[:, None] * np.ones(n_coils)], axis=-1)
+    return Recording(coils=[f"C{i}" for i in range(n_coils)], times=t, positions=pos, orientations=axes,
+                     valid=np.ones((n_frames, n_coils), bool), sample_rate=rate, source="synthetic")
+
+
+def write_bvh_file(rec: Recording, path: Path) -> None:
+    from ema_rig.ema_bvh.bvh import write_bvh
+
+    write_bvh(rec, path)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--coils", type=int, default=10)
+    parser.add_argument("--frames", type=int, default=20000)
+    args = parser.parse_args()
+
+    import bpy
+
+    from ema_rig.ema_bvh.bvh import read_bvh
+    from ema_rig.rigging.blender_coils import add_recording
+
+    rec = synthetic(args.coils, args.frames)
+    with tempfile.TemporaryDirectory(prefix="ema-bench-") as tmp:
+        path = Path(tmp) / "bench.bvh"
+        write_bvh_file(rec, path)
+        size_mb = path.stat().st_size / 1e6
+
+        bpy.ops.wm.read_homefile(use_empty=True)
+        t0 = time.perf_counter()
+        bpy.ops.import_anim.bvh(filepath=str(path), target="ARMATURE", global_scale=0.001,
+                                use_fps_scale=False, update_scene_fps=False)
+        blender_s = time.perf_counter() - t0
+
+        bpy.ops.wm.read_homefile(use_empty=True)
+        t0 = time.perf_counter()
+        parsed = read_bvh(path)
+        t1 = time.perf_counter()
+        add_recording(parsed, name="bench")
+        t2 = time.perf_counter()
+        bpy.context.scene.frame_set(1 + args.frames // 2)
+
+    parse_s, add_s = t1 - t0, t2 - t1
+    ours_s = parse_s + add_s
+    print(f"BVH: {args.coils} coils x {args.frames} frames, {size_mb:.1f} MB")
+    print(f"{'path':44s} {'seconds':>8s}")
+    print(f"{'import_anim.bvh (ARMATURE, use_fps_scale off)':44s} {blender_s:8.3f}")
+    print(f"{'read_bvh (parse)':44s} {parse_s:8.3f}")
+    print(f"{'add_recording (F-curves via foreach_set)':44s} {add_s:8.3f}")
+    print(f"{'read_bvh + add_recording':44s} {ours_s:8.3f}")
+    print(f"ratio import_anim.bvh / ours: {blender_s / ours_s:.1f}x (target >= 20x); "
+          f"vs add_recording alone: {blender_s / add_s:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
