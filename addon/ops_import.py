@@ -1,7 +1,8 @@
 """Import operators, File > Import entries and drag-and-drop handlers (thin glue).
 
 Each ``execute`` gathers its properties, reads the file with one ``ema_bvh``
-reader and hands the Recording to :func:`ema_rig.rigging.blender_coils.add_recording`.
+reader (the recording import then runs ``ema_bvh.processing.process`` with the
+chosen options) and hands the Recording to :func:`ema_rig.rigging.blender_coils.add_recording`.
 A reader failure (``EmaFormatError``) is reported and the scene is left as it was.
 """
 
@@ -101,11 +102,47 @@ class EMA_OT_import_recording(_FileImport, bpy.types.Operator):
     filter_glob: StringProperty(default="*.ema;*.pos;*.amp;*.tsv;*.txt", options={"HIDDEN"})
     layout: EnumProperty(name="Layout", description="Channel layout of EST_Track files", items=LAYOUTS)
     units: EnumProperty(name="Units", description="Unit of the positions in the file", items=UNITS)
+    head_correct: StringProperty(
+        name="Head Reference Coils",
+        description="Comma-separated reference coils for head correction (3 or more; 2 for midsagittal "
+        "data); empty = off",
+        default="",
+    )
+    max_gap: FloatProperty(
+        name="Max Gap", description="Fill gaps up to this length by interpolation (0 = off)",
+        default=0.0, min=0.0, soft_max=0.5, unit="TIME_ABSOLUTE",
+    )
+    rms_max: FloatProperty(
+        name="RMS Max", description="Mark samples with a larger Carstens rms invalid (0 = off)",
+        default=0.0, min=0.0, soft_max=100.0,
+    )
+    filter_hz: FloatProperty(
+        name="Low-pass (Hz)", description="Zero-phase Butterworth low-pass cutoff (0 = off)",
+        default=0.0, min=0.0, soft_max=100.0,
+    )
+    resample_hz: FloatProperty(
+        name="Resample (Hz)", description="Resample to this rate (0 = keep the file's rate)",
+        default=0.0, min=0.0, soft_max=1000.0,
+    )
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         layout = None if self.layout == "AUTO" else self.layout.lower()
         units = _UNIT_NAMES.get(self.units)
-        return _import(self, context, lambda: _reader("read_recording")(self.filepath, layout=layout, units=units))
+        options = {
+            "head_correct": self.head_correct.strip() or None,
+            "max_gap_s": self.max_gap or None,
+            "rms_max": self.rms_max or None,
+            "filter_hz": self.filter_hz or None,
+            "resample_hz": self.resample_hz or None,
+        }
+
+        def read() -> object:
+            from ..ema_bvh.processing import process
+
+            rec = _reader("read_recording")(self.filepath, layout=layout, units=units)
+            return process(rec, **options)
+
+        return _import(self, context, read)
 
 
 class EMA_OT_import_bvh(_FileImport, bpy.types.Operator):

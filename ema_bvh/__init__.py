@@ -14,6 +14,7 @@ from .errors import EmaFormatError
 from .est import EstTrack, read_est, read_est_track, write_est
 from .layouts import Layout, est_to_recording
 from .ndi import read_ndi_tsv
+from .processing import fill_gaps, head_correct, lowpass, process, resample
 from .readers import FORMATS, read_recording, sniff_format
 from .recording import Recording
 
@@ -26,6 +27,10 @@ __all__ = [
     "Layout",
     "Recording",
     "est_to_recording",
+    "fill_gaps",
+    "head_correct",
+    "lowpass",
+    "process",
     "read_amplitudes",
     "read_bvh",
     "read_carstens_text",
@@ -34,6 +39,7 @@ __all__ = [
     "read_ndi_tsv",
     "read_pos",
     "read_recording",
+    "resample",
     "sniff_format",
     "write_bvh",
     "write_est",

@@ -7,6 +7,10 @@ Examples::
     ema2bvh 'data/*.pos' --out-dir bvh --single-root
     ema2bvh --info --json recording.pos
     ema2bvh --synthetic -o speaker.bvh               # built-in synthetic speaker, no data needed
+    ema2bvh raw.pos -o out.bvh --head-correct Ch1,Ch2,Ch3 --max-gap 0.05 --filter 20
+
+Processing (optional) runs after reading in a fixed order: --rms-max, --head-correct,
+--occlusal, --max-gap, --filter, --resample (coil-axis sign continuity always).
 
 Errors are printed on one line per file; the other files of a batch are still
 converted and the exit status is 1 if any file failed.
@@ -72,6 +76,19 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--scale", type=float, default=1.0, help="multiply positions (default 1.0: millimetres)")
     ap.add_argument("--keep-empty", action="store_true",
                     help="also write coils that have no valid sample (unused sockets), as zeros")
+    proc = ap.add_argument_group("processing", "applied after reading, in this order "
+                                 "(ema_rig.ema_bvh.processing.process); coil names as in --info")
+    proc.add_argument("--rms-max", type=float, metavar="X",
+                      help="mark samples with Carstens rms above X invalid (needs an rms channel)")
+    proc.add_argument("--head-correct", metavar="REF,REF,REF",
+                      help="remove head motion using these reference coils (>= 3 non-collinear; 2 for 2-D data)")
+    proc.add_argument("--occlusal", metavar="FRONT,LEFT,RIGHT",
+                      help="rotate into occlusal-plane axes from three coils (plane z = 0, front at origin)")
+    proc.add_argument("--max-gap", type=float, metavar="SECONDS",
+                      help="fill interior gaps up to SECONDS by PCHIP interpolation (default: no filling)")
+    proc.add_argument("--filter", type=float, metavar="HZ",
+                      help="zero-phase 5th-order Butterworth low-pass at HZ, per valid run")
+    proc.add_argument("--resample", type=float, metavar="HZ", help="resample to HZ (anti-aliased when downsampling)")
     ap.add_argument("--jobs", type=int, default=1, help="files converted in parallel (default 1)")
     ap.add_argument("--info", action="store_true", help="describe the inputs instead of converting")
     ap.add_argument("--json", action="store_true", help="with --info: print JSON")
@@ -123,6 +140,10 @@ def _run_job(job: Job, opts: dict) -> Outcome:
                 info["file"] = job.source
                 return Outcome(job.source, None, True, info=info,
                                warnings=tuple(str(w.message) for w in wlist))
+            if opts["processing"]:
+                from .processing import process
+
+                rec = process(rec, **opts["processing"])
             if not opts["keep_empty"]:
                 rec = _drop_never_valid(rec)
             write_bvh(rec, job.output, rotation=opts["rotation"], single_root=opts["single_root"],
@@ -188,6 +209,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "scale": args.scale,
         "info": args.info,
         "keep_empty": args.keep_empty,
+        "processing": {
+            "rms_max": args.rms_max,
+            "head_correct": args.head_correct,
+            "occlusal": args.occlusal,
+            "max_gap_s": args.max_gap,
+            "filter_hz": args.filter,
+            "resample_hz": args.resample,
+        },
     }
 
     from tqdm import tqdm

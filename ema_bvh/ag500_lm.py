@@ -1,0 +1,254 @@
+"""Batched Levenberg–Marquardt and a coarse global search for the AG500 pose (5 unknowns, 6 amplitudes).
+
+Every function works on N independent samples at once: flat arrays ``amps``
+(N, 6), scale factors ``k`` (N, 6) (see :func:`~.ag500_model.scale_factors`),
+positions (N, 3) in Autokal mm and unit axes (N, 3).  The axis is updated on
+the sphere, ``o ← normalise(o + a·ê_φ + b·ê_θ)`` with the unit spherical tangent
+vectors of the current axis, so the step is the (φ, θ) step of TAPADM's
+parametrisation (per radian, ê_φ rescaled by 1/cos θ) without its singularity at
+the poles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .ag500_model import TRANSMITTER_AXES, TRANSMITTER_POSITIONS_MM, _terms
+
+__all__ = ["Fit", "global_search", "levenberg_marquardt", "search_grid"]
+
+_LAMBDA0, _LAMBDA_MAX = 1e-3, 1e10
+
+
+@dataclasses.dataclass
+class Fit:
+    """Result of a batched fit: per-sample pose, cost (resnorm = Σ residual²), iterations, success."""
+
+    positions: np.ndarray  # (N, 3) mm, Autokal
+    axes: np.ndarray  # (N, 3) unit
+    cost: np.ndarray  # (N,) sum of squared amplitude residuals
+    iterations: np.ndarray  # (N,) int
+    converged: np.ndarray  # (N,) bool: step below tol before max_iter, finite
+
+    def take(self, other: Fit, mask: np.ndarray) -> None:
+        """Replace the samples where ``mask`` holds with those of ``other`` (same length)."""
+        for name in ("positions", "axes", "cost", "iterations", "converged"):
+            getattr(self, name)[mask] = getattr(other, name)[mask]
+
+
+def _tangents(o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal tangent vectors ê_φ, ê_θ (3, N) of unit axes ``o`` (3, N); defined at the poles too."""
+    ct = np.hypot(o[0], o[1])
+    pole = ct < 1e-12
+    safe = np.where(pole, 1.0, ct)
+    cp = np.where(pole, 1.0, o[0] / safe)
+    sp = np.where(pole, 0.0, o[1] / safe)
+    st = o[2]
+    return np.stack([-sp, cp, np.zeros_like(cp)]), np.stack([-st * cp, -st * sp, ct])
+
+
+def _evaluate(a, k, p, o):
+    """Residuals (6, N), cost (N,), Jacobian (5, 6, N) in (x, y, z, tangent a, tangent b), tangents (3, N)."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        model, jp, jo = _terms(p, o, k, jacobian=True)
+        u, v = _tangents(o)
+        r = a - model
+        cost = np.sum(r * r, axis=0)
+        ja = jo[0] * u[0] + jo[1] * u[1] + jo[2] * u[2]
+        jb = jo[0] * v[0] + jo[1] * v[1] + jo[2] * v[2]
+        jac = np.concatenate([jp, ja[None], jb[None]])
+    cost[~np.isfinite(cost)] = np.inf
+    return r, cost, jac, u, v
+
+
+def _cholesky_solve(h: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Solve the stacked symmetric positive definite systems ``h`` (5, 5, N) x = ``g`` (5, N).
+
+    Written out over the short axes so each operation runs over all N samples
+    (np.linalg.solve on (N, 5, 5) is several times slower).  Non-positive pivots
+    give NaN, which the caller treats as a failed step.
+    """
+    n = h.shape[0]
+    lo = [[None] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            s = h[i, j].copy()
+            for q in range(j):
+                s -= lo[i][q] * lo[j][q]
+            lo[i][j] = np.sqrt(s) if i == j else s / lo[j][j]
+    y = [None] * n
+    for i in range(n):
+        s = g[i].copy()
+        for q in range(i):
+            s -= lo[i][q] * y[q]
+        y[i] = s / lo[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        s = y[i].copy()
+        for q in range(i + 1, n):
+            s -= lo[q][i] * x[q]
+        x[i] = s / lo[i][i]
+    return np.stack(x)
+
+
+def levenberg_marquardt(
+    amps: np.ndarray,
+    k: np.ndarray,
+    p0: np.ndarray,
+    o0: np.ndarray,
+    *,
+    max_iter: int = 100,
+    tol: float = 1e-3,
+) -> Fit:
+    """Minimise Σ (amps − model)² for every sample (N, 6) from its start pose; λ adapted per sample.
+
+    Converged: a nearly undamped step (λ ≤ 0.01) moved the position by less than
+    ``tol`` mm and the axis by less than ``tol`` degrees; with Gauss-Newton's
+    quadratic convergence the pose is then far closer than ``tol`` to the
+    minimum.  Samples drop out of the working set as they finish.
+    """
+    n = len(amps)
+    out = Fit(np.array(p0, dtype=np.float64, copy=True).reshape(n, 3),
+              np.array(o0, dtype=np.float64, copy=True).reshape(n, 3),
+              np.full(n, np.inf), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=bool))
+    if n == 0:
+        return out
+    idx = np.arange(n)
+    a = np.ascontiguousarray(np.asarray(amps, dtype=np.float64).T)
+    kk = np.ascontiguousarray(np.broadcast_to(k, (n, 6)).T)
+    p, o = np.ascontiguousarray(out.positions.T), np.ascontiguousarray(out.axes.T)
+    o = o / np.linalg.norm(o, axis=0)
+    r, cost, jac, u, v = _evaluate(a, kk, p, o)
+    lam = np.full(n, _LAMBDA0)
+    tol_rad = np.radians(tol)
+    for it in range(1, max_iter + 1):
+        h = np.einsum("akn,bkn->abn", jac, jac)
+        g = np.einsum("akn,kn->an", jac, r)
+        h0 = h.copy()
+        with np.errstate(all="ignore"):
+            for i in range(5):
+                h[i, i] += lam * np.maximum(h[i, i], 1e-30)
+            step = _cholesky_solve(h, g)
+            ok = np.isfinite(step).all(axis=0)
+            step[:, ~ok] = 0.0
+            p_new = p + step[:3]
+            o_new = o + step[3] * u + step[4] * v
+            o_new /= np.linalg.norm(o_new, axis=0)
+            predicted = np.sum(step * (2.0 * g - np.einsum("abn,bn->an", h0, step)), axis=0)
+        r_new, cost_new, jac_new, u_new, v_new = _evaluate(a, kk, p_new, o_new)
+        better = (cost_new < cost) & ok
+        with np.errstate(all="ignore"):
+            gain = (cost - cost_new) / predicted
+        small = (np.abs(step[:3]).max(axis=0) < tol) & (np.abs(step[3:]).max(axis=0) < tol_rad) & ok
+        # a small step means convergence only when it was the undamped Gauss-Newton step
+        done = (small & (lam == 0.0)) | (better & (cost_new == 0.0))
+        if better.all():
+            p, o, r, cost, jac, u, v = p_new, o_new, r_new, cost_new, jac_new, u_new, v_new
+        elif better.any():
+            for old, new in ((p, p_new), (o, o_new), (r, r_new), (u, u_new), (v, v_new)):
+                old[:, better] = new[:, better]
+            cost[better] = cost_new[better]
+            jac[..., better] = jac_new[..., better]
+        # trust Gauss-Newton (λ = 0) while the linear model predicts the gain well
+        lam = np.where(better, np.where(gain > 0.75, 0.0, lam * 0.3),
+                       np.where(lam == 0.0, _LAMBDA0, lam * 10.0))
+        finished = done | (lam > _LAMBDA_MAX) | ~np.isfinite(cost)
+        if it == max_iter:
+            finished[:] = True
+        if finished.any():
+            sel = idx[finished]
+            out.positions[sel], out.axes[sel], out.cost[sel] = p[:, finished].T, o[:, finished].T, cost[finished]
+            out.iterations[sel] = it
+            out.converged[sel] = done[finished] & np.isfinite(cost[finished])
+            keep = ~finished
+            if not keep.any():
+                break
+            idx, cost, lam = idx[keep], cost[keep], lam[keep]
+            a, kk, p, o, r, u, v = (x[:, keep] for x in (a, kk, p, o, r, u, v))
+            jac = jac[..., keep]
+    return out
+
+
+def search_grid(radius_mm: float = 180.0, step_mm: float = 30.0) -> np.ndarray:
+    """Candidate positions (G, 3) mm: a cubic grid of spacing ``step_mm`` inside a ball around the origin."""
+    ticks = np.arange(-radius_mm, radius_mm + 1e-9, step_mm)
+    ticks -= ticks.mean()
+    g = np.stack(np.meshgrid(ticks, ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 3)
+    return g[np.linalg.norm(g, axis=1) <= radius_mm]
+
+
+_GRID_CACHE: dict[tuple[float, float], tuple] = {}
+
+
+def _grid_tables(radius_mm: float, step_mm: float):
+    """Grid (G, 3) with the per-candidate matrices of the linear axis fit, flattened for BLAS.
+
+    For a fixed position the amplitudes divided by k are ``F o`` with the
+    unscaled dipole fields ``F`` (6, 3); ``pinv`` (6, 3G) gives the least-squares
+    axis and ``ftf`` (6 unique entries of FᵀF, each (G,)) the model norm.
+    """
+    key = (float(radius_mm), float(step_mm))
+    if key not in _GRID_CACHE:
+        grid = search_grid(radius_mm, step_mm)
+        d = grid[:, None, :] - TRANSMITTER_POSITIONS_MM[None]
+        r2 = np.sum(d * d, axis=-1, keepdims=True)
+        md = np.sum(d * TRANSMITTER_AXES[None], axis=-1, keepdims=True)
+        fields = (3.0 * md * d / r2 - TRANSMITTER_AXES[None]) / (r2 * np.sqrt(r2))  # (G, 6, 3)
+        pinv = np.linalg.pinv(fields)  # (G, 3, 6)
+        ftf = np.einsum("gij,gik->gjk", fields, fields)
+        _GRID_CACHE[key] = (
+            grid,
+            np.ascontiguousarray(pinv.transpose(2, 0, 1).reshape(6, -1)),
+            np.ascontiguousarray(fields.transpose(1, 0, 2).reshape(6, -1)),
+            [ftf[:, j, l] for j, l in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))],
+        )
+    return _GRID_CACHE[key]
+
+
+def global_search(
+    amps: np.ndarray,
+    k: np.ndarray,
+    *,
+    n_starts: int = 4,
+    radius_mm: float = 180.0,
+    step_mm: float = 30.0,
+    max_iter: int = 100,
+    tol: float = 1e-3,
+    block: int = 512,
+) -> Fit:
+    """Cold start: score every grid position with its best axis, then LM from the ``n_starts`` best.
+
+    The model is linear in the axis, so for a candidate position the axis is the
+    least-squares solution ``F⁺ (amps / k)`` scaled to unit length, and the
+    candidates are ranked by the residual of that pose (in units of amps / k).
+    The lowest-cost converged LM result wins.
+    """
+    n = len(amps)
+    k = np.broadcast_to(k, (n, 6))
+    grid, pinv, fields, (f00, f11, f22, f01, f02, f12) = _grid_tables(radius_mm, step_mm)
+    n_grid = len(grid)
+    n_starts = max(1, min(n_starts, n_grid))
+    starts_p = np.empty((n, n_starts, 3))
+    starts_o = np.empty((n, n_starts, 3))
+    with np.errstate(all="ignore"):
+        b_all = amps / k
+        for lo in range(0, n, block):
+            b = b_all[lo:lo + block]
+            o = (b @ pinv).reshape(len(b), n_grid, 3)
+            o /= np.linalg.norm(o, axis=-1, keepdims=True)
+            q = (b @ fields).reshape(len(b), n_grid, 3)  # Fᵀ b
+            x, y, z = o[..., 0], o[..., 1], o[..., 2]
+            quad = f00 * x * x + f11 * y * y + f22 * z * z + 2.0 * (f01 * x * y + f02 * x * z + f12 * y * z)
+            cost = quad - 2.0 * (q[..., 0] * x + q[..., 1] * y + q[..., 2] * z)  # ‖b − F o‖² − ‖b‖²
+            cost[~np.isfinite(cost)] = np.inf
+            best = np.argpartition(cost, n_starts - 1, axis=1)[:, :n_starts]
+            starts_p[lo:lo + block] = grid[best]
+            starts_o[lo:lo + block] = np.take_along_axis(o, best[..., None], axis=1)
+    starts_o[~np.isfinite(starts_o).all(axis=-1)] = (1.0, 0.0, 0.0)
+    fit = levenberg_marquardt(np.repeat(amps, n_starts, axis=0), np.repeat(k, n_starts, axis=0),
+                              starts_p.reshape(-1, 3), starts_o.reshape(-1, 3), max_iter=max_iter, tol=tol)
+    score = (fit.cost + np.where(fit.converged, 0.0, 1e6)).reshape(n, n_starts)  # converged first
+    pick = np.arange(n) * n_starts + np.argmin(score, axis=1)
+    return Fit(fit.positions[pick], fit.axes[pick], fit.cost[pick], fit.iterations[pick], fit.converged[pick])
