@@ -138,7 +138,9 @@ def read_recording(
         from .layouts import est_to_recording
 
         track = read_est_track(p)
-        return est_to_recording(track, layout=layout, units=units, path=p, **options)
+        rec = est_to_recording(track, layout=layout, units=units, path=p, **options)
+        rec.meta.setdefault("name", p.stem)
+        return rec
 
     if layout is not None:
         raise EmaFormatError(p, f"layout= applies to EST_Track files only; this file is {FORMATS[fmt]}")
@@ -164,6 +166,8 @@ def read_recording(
     else:  # pragma: no cover - sniff_format only returns known names
         raise EmaFormatError(p, f"no reader for format {fmt}")
 
+    rec.meta.setdefault("path", str(p))
+    rec.meta.setdefault("name", p.stem)
     if units is not None:
         native = rec.meta.get("units", "mm")
         factor = UNIT_MM[units] / UNIT_MM.get(native, 1.0)

@@ -355,7 +355,7 @@ def _generate(sp: SyntheticSpeaker) -> tuple[Recording, GroundTruth]:
     truth = GroundTruth(COILS, t, pos, ori, rot, trans, jaw_deg, hinge, np.array([1.0, 0.0, 0.0]),
                         {k: art[:, i] for i, k in enumerate(_ART)}, lateral, palate, gaps, sp)
     rec = Recording(COILS, t, world, world_ori, ~gaps, sp.sample_rate, source="synthetic",
-                    meta={"synthetic": True, "seed": sp.seed, "units": "mm"})
+                    meta={"synthetic": True, "seed": sp.seed, "units": "mm", "name": "synthetic"})
     return rec, truth
 
 

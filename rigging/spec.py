@@ -142,7 +142,7 @@ class RigSpec:
             overrides["roles"] = default_roles(rec.coils, med)
         overrides.setdefault("references", default_references(rec.coils))
         if "name" not in overrides:
-            stem = Path(rec.source).stem if rec.source and rec.source != "unknown" else ""
+            stem = rec.meta.get("name") or (Path(rec.meta["path"]).stem if rec.meta.get("path") else "")
             overrides["name"] = f"EMA {stem}" if stem else "EMA rig"
         return cls(**overrides)
 

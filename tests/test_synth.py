@@ -50,7 +50,7 @@ def test_same_seed_same_arrays_and_different_seed_differs():
     for name in ("times", "positions", "orientations", "valid"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert np.abs(a.positions - c.positions).max() > 1.0
-    assert a.meta == {"synthetic": True, "seed": 3, "units": "mm"}
+    assert a.meta == {"synthetic": True, "seed": 3, "units": "mm", "name": "synthetic"}
 
 
 def test_shorter_recording_is_a_prefix_of_a_longer_one():
