@@ -189,7 +189,7 @@ def test_spec_from_recording_detects_by_position_and_rejects_unknown_fields():
     n = 5
     pos = np.tile(np.array([[0, 2.7, -56], [0, -4.6, -63], [0, -16.2, -72.0], [40, 0, 0.0]]), (n, 1, 1))
     rec = Recording(("TB", "TD", "TT", "HL"), np.arange(n) / 250, pos, None, np.ones((n, 4), bool), 250.0,
-                    source="/data/sweep_0021.pos")
+                    source="carstens-ag50x-pos", meta={"path": "/data/sweep_0021.pos"})
     spec = RigSpec.from_recording(rec)
     assert spec.roles == {"tongue_tip": "TT", "tongue_blade": "TD", "tongue_dorsum": "TB"}
     assert spec.references == ("HL",) and spec.name == "EMA sweep_0021"
