@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import bpy
 
-from . import ops_import, panel, props
+from . import ops_import, ops_rig, panel, props, props_rig
 
 CLASSES: tuple[type, ...] = (
+    *props_rig.CLASSES,
     *props.CLASSES,
     *ops_import.CLASSES,
+    *ops_rig.CLASSES,
     *panel.CLASSES,
 )
 

@@ -1,4 +1,7 @@
-"""3D Viewport sidebar tab "EMA": the recording panel (build/evaluate/render panels follow it)."""
+"""3D Viewport sidebar tab "EMA": Recording (bl_order 0), Rig (10) with its sub-panels.
+
+Later sections take the free places: Evaluate (bl_order 20), Render (30).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +9,7 @@ import bpy
 
 from ..rigging.blender_coils import recording_info
 from .props import active_recording
+from .props_rig import role_label
 
 
 class EMA_PT_recording(bpy.types.Panel):
@@ -56,4 +60,113 @@ class EMA_PT_recording(bpy.types.Panel):
                 grid.label(text=f"{100.0 * shares.get(coil, 0.0):.1f} %")
 
 
-CLASSES = (EMA_PT_recording,)
+def _rig_collection(recording: bpy.types.Collection | None) -> bpy.types.Collection | None:
+    """The rig built for ``recording`` (None if none yet)."""
+    from ..rigging.blender_rig import rig_collections
+
+    found = rig_collections(recording) if recording is not None else []
+    return found[0] if found else None
+
+
+class _RigSection:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "EMA"
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return getattr(context.scene, "ema_rig", None) is not None
+
+
+class EMA_PT_rig(_RigSection, bpy.types.Panel):
+    """Build the tongue and jaw rig of the active recording; roles, meshes and options below"""
+
+    bl_idname = "EMA_PT_rig"
+    bl_label = "Rig"
+    bl_order = 10
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        recording = active_recording(context.scene)
+        if recording is None:
+            layout.label(text="Import a recording to build a rig", icon="INFO")
+            return
+        rig = _rig_collection(recording)
+        col = layout.column(align=True)
+        col.scale_y = 1.4
+        col.operator("ema.build_rig", text="Rebuild Rig" if rig else "Build Rig", icon="ARMATURE_DATA")
+        if rig is not None:
+            layout.label(text=f"{rig.name}: {len(rig.all_objects)} objects", icon="CHECKMARK")
+
+
+class EMA_PT_rig_roles(_RigSection, bpy.types.Panel):
+    """Which coil plays which articulatory role"""
+
+    bl_idname = "EMA_PT_rig_roles"
+    bl_label = "Roles"
+    bl_parent_id = "EMA_PT_rig"
+    bl_order = 0
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        rig = context.scene.ema_rig.rig
+        row = layout.row(align=True)
+        row.prop(rig, "role_preset", text="")
+        row.operator("ema.apply_role_preset", text="Apply", icon="CHECKMARK").preset = rig.role_preset
+        if not len(rig.roles):
+            layout.label(text="Roles are detected from the coil names", icon="INFO")
+            return
+        col = layout.column(align=True)
+        for item in rig.roles:
+            col.prop(item, "coil_choice", text=role_label(item.role))
+
+
+class EMA_PT_rig_meshes(_RigSection, bpy.types.Panel):
+    """Tongue, maxilla and mandible: built-in, from a file (units, axes) or a mesh object of the scene"""
+
+    bl_idname = "EMA_PT_rig_meshes"
+    bl_label = "Meshes"
+    bl_parent_id = "EMA_PT_rig"
+    bl_order = 1
+    bl_options = frozenset({"DEFAULT_CLOSED"})
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        rig = context.scene.ema_rig.rig
+        for part in ("tongue", "maxilla", "mandible"):
+            mesh = getattr(rig, part)
+            box = layout.box()
+            box.prop(mesh, "source", text=part.capitalize())
+            if mesh.source == "FILE":
+                box.prop(mesh, "filepath", text="")
+                row = box.row(align=True)
+                row.prop(mesh, "units", text="")
+                row.prop(mesh, "axes", text="")
+            elif mesh.source == "OBJECT":
+                box.prop(mesh, "object", text="")
+
+
+class EMA_PT_rig_options(_RigSection, bpy.types.Panel):
+    """Bind sample, chain, jaw hinge, markers, tongue curve and skin weights"""
+
+    bl_idname = "EMA_PT_rig_options"
+    bl_label = "Options"
+    bl_parent_id = "EMA_PT_rig"
+    bl_order = 2
+    bl_options = frozenset({"DEFAULT_CLOSED"})
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        layout.use_property_split = True
+        rig = context.scene.ema_rig.rig
+        for name in ("bind_frame", "chain_bones", "tongue_curve", "skin_weights", "root_follows_jaw",
+                     "volume_preserve", "hinge_mode"):
+            layout.prop(rig, name)
+        if rig.hinge_mode == "GIVEN":
+            layout.prop(rig, "hinge_mm")
+        layout.prop(rig, "markers")
+        if rig.markers:
+            layout.prop(rig, "marker_radius_mm")
+
+
+CLASSES = (EMA_PT_recording, EMA_PT_rig, EMA_PT_rig_roles, EMA_PT_rig_meshes, EMA_PT_rig_options)

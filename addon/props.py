@@ -5,9 +5,20 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, PointerProperty
 
+from .props_rig import EMA_PG_rig
+
 
 def _is_recording(_self: bpy.types.PropertyGroup, collection: bpy.types.Collection) -> bool:
     return hasattr(collection.get("ema_recording"), "to_dict")
+
+
+def _recording_changed(self: EMA_PG_scene, _context: bpy.types.Context | None) -> None:
+    """Keep the role table when it fits the new recording's coils, else detect roles afresh."""
+    from .props_rig import recording_coils, roles_fit
+    from .rig_spec import detect_roles
+
+    if self.recording is not None and not roles_fit(self.rig, recording_coils(self.recording)):
+        detect_roles(self.rig, self.recording)
 
 
 class EMA_PG_scene(bpy.types.PropertyGroup):
@@ -18,12 +29,14 @@ class EMA_PG_scene(bpy.types.PropertyGroup):
         description="Collection of the EMA recording the panels work on",
         type=bpy.types.Collection,
         poll=_is_recording,
+        update=_recording_changed,
     )
     show_coils: BoolProperty(
         name="Show Coils",
         description="List every coil with its share of invalid samples",
         default=False,
     )
+    rig: PointerProperty(type=EMA_PG_rig, name="Rig", description="Settings of the rig the Build button makes")
 
 
 CLASSES = (EMA_PG_scene,)

@@ -1,4 +1,4 @@
-"""The ``ema-rig`` command: Blender-side tasks (extension packaging; rig building and demos follow).
+"""The ``ema-rig`` command: Blender-side tasks (rig building, the demo, extension packaging).
 
 Each subcommand is added by one small ``_add_<name>(subparsers)`` function listed
 in :data:`SUBCOMMANDS`; it sets ``func`` to a handler taking the parsed
@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+
+from .cli_build import add_build, add_demo
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 
@@ -33,7 +35,7 @@ def _add_extension(subparsers: argparse._SubParsersAction) -> None:
 
 
 #: Functions that each add one subcommand to the parser.
-SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_extension]
+SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_extension, add_build, add_demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

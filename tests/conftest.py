@@ -6,11 +6,15 @@
 * ``bpy``: the Blender module with a fresh empty scene; skips where bpy is missing.
   Blender's user resources are redirected to a temporary directory *before*
   bpy is first imported, so tests never touch the developer's configuration.
+* ``extension_zip`` / ``installed_extension`` (session): the extension zip built
+  once, installed and enabled in that temporary user directory (module
+  :data:`EXTENSION_MODULE`); shared by every test that runs the add-on as users get it.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -19,6 +23,7 @@ import pytest
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = (PROJECT_ROOT / ".." / "shared" / "data").resolve()
 FIXTURES = PROJECT_ROOT / "fixtures"
+EXTENSION_MODULE = "bl_ext.user_default.ema_rig"
 
 _USER_RESOURCES = tempfile.mkdtemp(prefix="ema-rig-blender-user-")
 os.environ.setdefault("BLENDER_USER_RESOURCES", _USER_RESOURCES)
@@ -49,3 +54,25 @@ def bpy():
     bpy = pytest.importorskip("bpy")
     bpy.ops.wm.read_homefile(use_empty=True)
     return bpy
+
+
+@pytest.fixture(scope="session")
+def extension_zip(tmp_path_factory) -> Path:
+    pytest.importorskip("bpy")  # blender_ext.py ships with the bpy module
+    from ema_rig.rigging.extension import build_extension
+
+    return build_extension(tmp_path_factory.mktemp("ext"))
+
+
+@pytest.fixture(scope="session")
+def installed_extension(extension_zip):
+    """The extension installed from the zip and enabled; disabled again at the end of the session."""
+    bpy = pytest.importorskip("bpy")
+    import addon_utils
+
+    result = bpy.ops.extensions.package_install_files(
+        filepath=str(extension_zip), repo="user_default", enable_on_install=True
+    )
+    assert result == {"FINISHED"}
+    yield sys.modules[EXTENSION_MODULE]
+    addon_utils.disable(EXTENSION_MODULE, default_set=True)

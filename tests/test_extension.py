@@ -21,23 +21,10 @@ from ema_rig.rigging.extension import ExtensionBuildError, build_extension, bund
 MODULE = "bl_ext.user_default.ema_rig"
 
 
-@pytest.fixture(scope="session")
-def extension_zip(tmp_path_factory) -> Path:
-    pytest.importorskip("bpy")  # blender_ext.py ships with the bpy module
-    return build_extension(tmp_path_factory.mktemp("ext"))
-
-
-@pytest.fixture(scope="session")
-def installed(extension_zip):
-    bpy = pytest.importorskip("bpy")
-    import addon_utils
-
-    result = bpy.ops.extensions.package_install_files(
-        filepath=str(extension_zip), repo="user_default", enable_on_install=True
-    )
-    assert result == {"FINISHED"}
-    yield sys.modules[MODULE]
-    addon_utils.disable(MODULE, default_set=True)
+@pytest.fixture
+def installed(installed_extension):
+    """The add-on installed from the zip (the session fixture ``installed_extension`` of conftest.py)."""
+    return installed_extension
 
 
 def _small_recording(n_frames: int = 60) -> Recording:
@@ -56,7 +43,8 @@ def test_zip_holds_the_package_and_a_wheel_not_the_tests(extension_zip):
     with zipfile.ZipFile(extension_zip) as zf:
         names = zf.namelist()
         manifest = tomllib.loads(zf.read("blender_manifest.toml").decode())
-    for needed in ("__init__.py", "addon/__init__.py", "rigging/blender_coils.py", "ema_bvh/recording.py"):
+    for needed in ("__init__.py", "addon/__init__.py", "rigging/blender_coils.py", "ema_bvh/recording.py",
+                   "rigging/batch.py"):
         assert needed in names
     for banned in ("tests/", "benchmarks/", "fixtures/", ".ci/", "__pycache__", ".egg-info", ".git"):
         assert not any(banned in n for n in names), banned

@@ -1,0 +1,135 @@
+"""One ``RigSpec`` (plus mesh arrays) from the panel's properties; the CLI builds the same spec from flags.
+
+Meshes picked as scene objects do not go into the spec (a RigSpec names mesh
+files and must stay JSON-serialisable, because the rig stores it): they are
+read from the object (its evaluated mesh in world space, in mm) and handed to
+``build_rig(..., meshes=)`` as arrays.  The spec stored with such a rig shows
+that part as built-in; rebuilding from the panel reads the object again.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import bpy
+import numpy as np
+
+from ..rigging.blender_coils import recording_info
+from ..rigging.roles import default_references, default_roles
+from ..rigging.spec import RigSpec
+from .props_rig import EMA_PG_mesh, EMA_PG_rig, set_roles, table_roles
+
+__all__ = ["detect_roles", "detected_roles", "mesh_arrays_from_props", "object_mesh_mm", "spec_from_props"]
+
+_UNITS = {"AUTO": None, "MM": "mm", "CM": "cm", "M": "m"}
+_PARTS = ("tongue", "maxilla", "mandible")
+
+
+def detected_roles(collection: bpy.types.Collection, *, require_tongue: bool = True,
+                   scene: bpy.types.Scene | None = None) -> dict[str, str]:
+    """Roles as ``build_rig`` would pick them: the coils' ``ema_role``, else from names and median positions."""
+    from ..rigging.rig_read import default_spec, recording_from_collection
+
+    rec, _ = recording_from_collection(collection, scene or bpy.context.scene)
+    try:
+        return dict(default_spec(collection, rec).roles)
+    except ValueError:
+        if require_tongue:
+            raise
+    with np.errstate(all="ignore"):
+        med = np.array([np.nanmedian(rec.positions[:, i], axis=0) if rec.valid[:, i].any()
+                        else np.full(3, np.nan) for i in range(rec.n_coils)]).reshape(-1, 3)
+    return default_roles(rec.coils, med, require_tongue=False)
+
+
+def detect_roles(rig: EMA_PG_rig, collection: bpy.types.Collection) -> dict[str, str]:
+    """Fill the role table with :func:`detected_roles` (partial if the tongue coils are not all found)."""
+    scene = rig.id_data if isinstance(rig.id_data, bpy.types.Scene) else None
+    roles = detected_roles(collection, require_tongue=False, scene=scene) if recording_info(collection) else {}
+    set_roles(rig, roles)
+    return roles
+
+
+def object_mesh_mm(ob: bpy.types.Object, *, scale_m_per_mm: float = 0.001,
+                   depsgraph: bpy.types.Depsgraph | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices (V, 3) mm, triangles (T, 3))`` of ``ob``'s evaluated mesh in world space."""
+    if ob is None or ob.type != "MESH":
+        raise ValueError(f"expected a mesh object, got {getattr(ob, 'name', ob)!r}")
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    evaluated = ob.evaluated_get(depsgraph)
+    mesh = evaluated.to_mesh()
+    try:
+        mesh.calc_loop_triangles()
+        co = np.empty(3 * len(mesh.vertices), np.float64)
+        mesh.vertices.foreach_get("co", co)
+        tris = np.empty(3 * len(mesh.loop_triangles), np.int32)
+        mesh.loop_triangles.foreach_get("vertices", tris)
+        matrix = np.array(evaluated.matrix_world, dtype=np.float64)
+    finally:
+        evaluated.to_mesh_clear()
+    if not len(tris):
+        raise ValueError(f"mesh object {ob.name!r} has no faces")
+    world = co.reshape(-1, 3) @ matrix[:3, :3].T + matrix[:3, 3]
+    return world / float(scale_m_per_mm), tris.reshape(-1, 3).astype(np.int64)
+
+
+def _mesh_fields(part: str, mesh: EMA_PG_mesh) -> dict[str, Any]:
+    """The ``<part>_mesh/_units/_axes`` RigSpec fields of a file mesh picker (none for the others)."""
+    if mesh.source != "FILE":
+        return {}
+    if not mesh.filepath:
+        raise ValueError(f"{part} mesh: no file chosen (pick a file or use the built-in mesh)")
+    return {f"{part}_mesh": bpy.path.abspath(mesh.filepath), f"{part}_units": _UNITS[mesh.units],
+            f"{part}_axes": mesh.axes.lower()}
+
+
+def mesh_arrays_from_props(props: EMA_PG_rig, recording_collection: bpy.types.Collection,
+                           ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``{part: (vertices mm, faces)}`` of the parts picked as scene objects (``build_rig(meshes=)``)."""
+    scale = float(recording_info(recording_collection).get("scale_m_per_mm", 0.001)) or 0.001
+    out = {}
+    for part in _PARTS:
+        mesh = getattr(props, part)
+        if mesh.source != "OBJECT":
+            continue
+        if mesh.object is None:
+            raise ValueError(f"{part} mesh: no object chosen (pick a mesh object or use the built-in mesh)")
+        out[part] = object_mesh_mm(mesh.object, scale_m_per_mm=scale)
+    return out
+
+
+def spec_from_props(props: EMA_PG_rig, recording_collection: bpy.types.Collection) -> RigSpec:
+    """The RigSpec the panel describes for ``recording_collection`` (scene-object meshes not included).
+
+    An empty role table means :func:`detected_roles`.  ValueError on settings
+    that do not make a spec (unknown role, no file chosen, …).
+    """
+    info = recording_info(recording_collection)
+    if not info:
+        raise ValueError(f"{getattr(recording_collection, 'name', recording_collection)!r} is not an EMA recording")
+    coils = [str(c) for c in info.get("coils", [])]
+    scene = props.id_data if isinstance(props.id_data, bpy.types.Scene) else None
+    roles = table_roles(props) or detected_roles(recording_collection, scene=scene)
+    fields: dict[str, Any] = {
+        "roles": roles,
+        "references": default_references(coils),
+        "bind_frame": None if props.bind_frame < 0 else int(props.bind_frame),
+        "chain_bones": int(props.chain_bones),
+        "root_follows_jaw": bool(props.root_follows_jaw),
+        "volume_preserve": bool(props.volume_preserve),
+        "hinge_mm": tuple(props.hinge_mm) if props.hinge_mode == "GIVEN" else None,
+        "markers": bool(props.markers),
+        "marker_radius_mm": float(props.marker_radius_mm),
+        "tongue_curve": props.tongue_curve.lower(),
+        "skin_weights": "arc" if props.skin_weights == "ARC" else "envelope",
+        "name": f"EMA {info.get('name') or recording_collection.name}",
+    }
+    for part in _PARTS:
+        fields.update(_mesh_fields(part, getattr(props, part)))
+    return RigSpec(**fields)
+
+
+def remember_roles(props: EMA_PG_rig, spec: RigSpec) -> None:
+    """Show the roles a build used in the table (when it was empty and they were detected)."""
+    if not table_roles(props):
+        set_roles(props, spec.roles)

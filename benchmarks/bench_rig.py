@@ -1,0 +1,122 @@
+"""Time the Blender rig: building it, and playing it back with ``scene.frame_set``.
+
+Run: ``python benchmarks/bench_rig.py [--tongue 10000] [--jaw 7000] [--frames 2000] [--blend model.blend]``.
+
+(b) build: ``build_rig`` on a 10 s synthetic recording with a 10k-vertex tongue
+and 7k-vertex mandible and maxilla (procedural meshes at those sizes, given as
+arrays; with ``--blend``, artimate's Tongue/Mandible/Maxilla objects instead).
+Target ≤ 1 s.  (c) playback: ``frame_set`` over 2,000 frames of the full rig
+(best of 3 runs; the median time of the tongue's armature modifier beside it).
+Target ≥ 400 frames/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def _sized(build, target: int, lo: int = 20, hi: int = 1000) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh ``build(n_path)`` whose vertex count is closest to ``target`` (bisection on n_path)."""
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if len(build(mid)[0]) < target:
+            lo = mid
+        else:
+            hi = mid
+    return min((build(lo), build(hi)), key=lambda m: abs(len(m[0]) - target))
+
+
+def procedural_meshes(rec, spec, n_tongue: int, n_jaw: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Procedural tongue, mandible and maxilla of about the requested vertex counts (mm)."""
+    from ema_rig.rigging.procedural import procedural_mandible, procedural_maxilla, procedural_tongue
+    from ema_rig.rigging.rig_plan import plan_rig
+
+    plan = plan_rig(rec, spec)
+    tongue = procedural_tongue(plan.through_mm, target_vertices=n_tongue)
+    mandible = _sized(lambda n: procedural_mandible(plan.hinge.center_mm, plan.lower_incisor_mm, n_path=n,
+                                                    n_around=24), n_jaw)
+    maxilla = _sized(lambda n: procedural_maxilla(plan.upper_incisor_mm, n_path=n, n_around=24), n_jaw)
+    return {"tongue": tongue, "mandible": mandible, "maxilla": maxilla}
+
+
+def blend_meshes(bpy, path: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """artimate's Tongue/Mandible/Maxilla (quads triangulated; cm, +x front) in canonical mm."""
+    from ema_rig.rigging.meshes import axes_matrix, transform_mesh
+
+    with bpy.data.libraries.load(path) as (_src, dst):
+        dst.objects = ["Tongue", "Mandible", "Maxilla"]
+    out = {}
+    for part, ob in zip(("tongue", "mandible", "maxilla"), dst.objects, strict=True):
+        me = ob.data
+        co = np.empty(len(me.vertices) * 3, np.float32)
+        me.vertices.foreach_get("co", co)
+        mw = np.array(ob.matrix_world)
+        v = co.reshape(-1, 3) @ mw[:3, :3].T + mw[:3, 3]
+        loops = np.empty(len(me.loops), np.int32)
+        me.loops.foreach_get("vertex_index", loops)
+        start, total = np.empty(len(me.polygons), np.int32), np.empty(len(me.polygons), np.int32)
+        me.polygons.foreach_get("loop_start", start)
+        me.polygons.foreach_get("loop_total", total)
+        tris = [np.column_stack([loops[start[total > k]], loops[start[total > k] + k - 1],
+                                 loops[start[total > k] + k]]) for k in range(2, int(total.max()))]
+        out[part] = transform_mesh(v, np.vstack(tris), 10.0, axes_matrix("artimate"))
+        bpy.data.objects.remove(ob)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tongue", type=int, default=10000, help="procedural tongue vertices")
+    ap.add_argument("--jaw", type=int, default=7000, help="procedural mandible/maxilla vertices")
+    ap.add_argument("--frames", type=int, default=2000, help="frames to play back")
+    ap.add_argument("--blend", help="artimate model.blend: use its meshes instead of procedural ones")
+    args = ap.parse_args()
+
+    import bpy
+
+    from ema_rig.ema_bvh.synth import synthetic_speaker
+    from ema_rig.rigging.blender_coils import add_recording
+    from ema_rig.rigging.blender_rig import build_rig
+    from ema_rig.rigging.spec import RigSpec
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    rec = synthetic_speaker(duration_s=max(10.0, args.frames / 24 + 1))[0]
+    spec = RigSpec.from_recording(rec)
+    meshes = blend_meshes(bpy, args.blend) if args.blend else procedural_meshes(rec, spec, args.tongue, args.jaw)
+    coll = add_recording(rec)
+    times = []
+    for _ in range(4):  # the first build also imports trimesh/scipy parts
+        t0 = time.perf_counter()
+        rig = build_rig(coll, spec, meshes=meshes)
+        times.append(time.perf_counter() - t0)
+    counts = {k: len(getattr(rig, k).data.vertices) for k in ("tongue", "mandible", "maxilla")}
+
+    scene = bpy.context.scene
+    scene.frame_end = max(scene.frame_end, args.frames)
+    best, mod_ms = np.inf, []
+    for run in range(3):
+        t0 = time.perf_counter()
+        for f in range(1, args.frames + 1):
+            scene.frame_set(f)
+            if run == 0 and f % 10 == 0:
+                dg = bpy.context.evaluated_depsgraph_get()
+                mod_ms.append(rig.tongue.evaluated_get(dg).modifiers[0].execution_time * 1000)
+        best = min(best, time.perf_counter() - t0)
+    fps = args.frames / best
+
+    source = "model.blend" if args.blend else "procedural"
+    print(f"meshes ({source}): tongue {counts['tongue']}, mandible {counts['mandible']}, "
+          f"maxilla {counts['maxilla']} vertices; {len(rig.armature.data.bones)} bones, {len(rig.curves)} curves")
+    print(f"| {'measure':<38} | {'result':>12} | {'target':>8} |")
+    print(f"|{'-' * 40}|{'-' * 14}|{'-' * 10}|")
+    print(f"| {'(b) build_rig, first call (s)':<38} | {times[0]:>12.3f} | {'':>8} |")
+    print(f"| {'(b) build_rig, median of next 3 (s)':<38} | {np.median(times[1:]):>12.3f} | {'<= 1':>8} |")
+    print(f"| {f'(c) playback, {args.frames} frames (frames/s)':<38} | {fps:>12.0f} | {'>= 400':>8} |")
+    print(f"| {'  tongue armature modifier (ms/frame)':<38} | {np.median(mod_ms):>12.3f} | {'':>8} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,101 @@
+"""Whole-scene steps shared by ``ema-rig build``, ``ema-rig demo`` and batch scripts (bpy).
+
+A fresh scene, recording + rig into it, a sound strip aligned with EMA time,
+and an atomic ``.blend`` save (temporary name in the same folder, then rename),
+so a failed run never leaves a half-written scene file behind.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import bpy
+
+from ..ema_bvh.recording import Recording
+from .blender_coils import add_recording, recording_info
+from .spec import RigSpec
+
+__all__ = ["add_sound_strip", "build_scene", "check_blend_path", "new_scene", "save_blend"]
+
+
+def new_scene() -> bpy.types.Scene:
+    """Start from an empty file (no default cube, camera or light); add-ons stay enabled."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return bpy.context.scene
+
+
+def check_blend_path(path: str | os.PathLike) -> Path:
+    """The absolute output path; ValueError unless it ends in ``.blend`` in an existing folder."""
+    out = Path(path).expanduser().resolve()
+    if out.suffix.lower() != ".blend":
+        raise ValueError(f"{path}: the output must be a .blend file")
+    if not out.parent.is_dir():
+        raise ValueError(f"{path}: folder {out.parent} does not exist")
+    if out.is_dir():
+        raise ValueError(f"{path}: is a folder")
+    return out
+
+
+def save_blend(path: str | os.PathLike) -> Path:
+    """Save the open file as ``path`` atomically: to a temporary name in the same folder, then renamed.
+
+    On failure the temporary file is removed and an existing ``path`` is left
+    untouched.  Saved with ``copy=False``, so the session now lives in the
+    output folder (``//`` paths resolve there) but ``bpy.data.filepath`` names
+    the temporary file: call this as the last step that needs the file name.
+    """
+    out = check_blend_path(path)
+    tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp.blend")
+    try:
+        result = bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=False, check_existing=False)
+        if result != {"FINISHED"} or not tmp.is_file():
+            raise RuntimeError(f"{out}: Blender did not save the file ({', '.join(result)})")
+        os.replace(tmp, out)
+    finally:
+        for leftover in (tmp, tmp.with_name(tmp.name + "1")):  # .blend1: Blender's backup copy
+            if leftover.exists():
+                leftover.unlink()
+    return out
+
+
+def add_sound_strip(scene: bpy.types.Scene, wav_path: str | os.PathLike, *,
+                    recording: bpy.types.Collection | None = None, audio_start_s: float = 0.0,
+                    frame_start: float = 1.0, name: str = "speech", channel: int = 1) -> Any:
+    """Add ``wav_path`` as a sound strip whose first sample sits at EMA time ``audio_start_s``.
+
+    The recording's first sample (``time_start_s`` in its metadata) is on
+    scene frame ``frame_start`` (as :func:`.blender_coils.add_recording` put it),
+    so audio and coils share one clock.  Also turns on audio sync and scrubbing.
+    """
+    path = Path(wav_path).resolve()
+    if not path.is_file():
+        raise ValueError(f"{wav_path}: no such sound file")
+    t0 = float(recording_info(recording).get("time_start_s", 0.0)) if recording is not None else 0.0
+    frame = float(frame_start) + (float(audio_start_s) - t0) * scene.render.fps / scene.render.fps_base
+    editor = scene.sequence_editor or scene.sequence_editor_create()
+    strip = editor.strips.new_sound(name, str(path), channel=channel, frame_start=round(frame))
+    strip.frame_start = frame
+    scene.sync_mode = "AUDIO_SYNC"
+    scene.use_audio_scrub = True
+    return strip
+
+
+def build_scene(rec: Recording, spec: RigSpec | None = None, *, name: str | None = None,
+                scene: bpy.types.Scene | None = None, set_frame_range: bool = True,
+                ) -> tuple[bpy.types.Collection, Any]:
+    """Add ``rec`` as a recording collection and build its rig; returns (recording collection, Rig).
+
+    If the rig cannot be built, the recording added for it is removed again.
+    """
+    from .blender_coils import remove_recording
+    from .blender_rig import build_rig
+
+    scene = scene or bpy.context.scene
+    collection = add_recording(rec, scene=scene, name=name, set_frame_range=set_frame_range)
+    try:
+        return collection, build_rig(collection, spec, scene=scene)
+    except BaseException:
+        remove_recording(recording_info(collection)["name"])
+        raise

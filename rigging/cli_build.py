@@ -1,0 +1,229 @@
+"""``ema-rig build`` and ``ema-rig demo``: a rigged, animated .blend from a recording, or from nothing.
+
+The flags map one to one onto :class:`.spec.RigSpec` fields; flags not given
+keep the spec's defaults (roles detected from the coil names, built-in meshes,
+automatic bind sample and hinge).  The handlers import bpy only when they run,
+so ``ema-rig --help`` works without Blender.  The same parser serves
+``blender -b --python rigging/batch.py -- build …`` (see :mod:`.batch`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+from .spec import RigSpec
+
+__all__ = ["add_build", "add_demo", "parse_axes", "parse_units", "spec_from_args"]
+
+_PARTS = ("tongue", "maxilla", "mandible")
+_LAYOUTS = ("mngu0", "mocha", "artk", "generic")
+_NO_BPY = ("needs Blender's bpy module: pip install 'ema-rig[blender]', or run it inside Blender: "
+           "blender -b --python <ema_rig>/rigging/batch.py -- {command} …")
+
+
+def _missing_module(exc: ImportError, command: str) -> RuntimeError:
+    """A one-line error for a package this Python lacks (Blender's own Python has no scipy, for one)."""
+    name = exc.name or str(exc)
+    return RuntimeError(f"ema-rig {command} needs the Python package {name!r}, which is not installed here"
+                        f" (inside Blender: install it into Blender's Python, or use pip's bpy module)")
+
+
+def parse_units(text: str) -> str | float:
+    """``m``, ``cm``, ``mm`` or a number of mm per file unit (for ``--<mesh>-units``)."""
+    t = text.strip().lower()
+    if t in ("m", "cm", "mm"):
+        return t
+    try:
+        value = float(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected m, cm, mm or mm per unit") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: mm per unit must be positive")
+    return value
+
+
+def parse_axes(text: str) -> str | tuple[tuple[float, ...], ...]:
+    """An axes preset name (canonical, artisynth, artimate) or nine numbers, row by row (file → canonical)."""
+    from .meshes import AXES_PRESETS
+
+    t = text.strip().lower()
+    if t in AXES_PRESETS:
+        return t
+    parts = [p for p in re.split(r"[,;\s]+", t) if p]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 9:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected a preset ({', '.join(sorted(AXES_PRESETS))}) or 9 numbers (3x3 rows)")
+    return tuple(tuple(values[i:i + 3]) for i in range(0, 9, 3))
+
+
+def _hinge(text: str) -> tuple[float, float, float]:
+    parts = [p for p in re.split(r"[,;\s]+", text.strip()) if p]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected x,y,z in mm")
+    return values  # type: ignore[return-value]
+
+
+def _add_spec_flags(p: argparse.ArgumentParser) -> None:
+    """The RigSpec flags of ``build`` (every one optional)."""
+    roles = p.add_mutually_exclusive_group()
+    roles.add_argument("--roles", metavar="MAP",
+                       help="role=coil pairs (T1=tt,T2=tb,T3=td,jaw=li …) or a preset name "
+                            "(mngu0, mocha, ag501-reidy, synthetic); default: from the coil names")
+    roles.add_argument("--roles-file", metavar="F.toml", help="TOML role file ([roles] role = \"coil\", "
+                       "optional preset and references)")
+    for part in _PARTS:
+        p.add_argument(f"--{part}", metavar="MESH", help=f"{part} mesh file (PLY/OBJ/STL/OFF/glTF); "
+                       "default: built-in")
+        p.add_argument(f"--{part}-units", type=parse_units, metavar="U",
+                       help="m, cm, mm or mm per unit (default: from the mesh size)")
+        p.add_argument(f"--{part}-axes", type=parse_axes, metavar="A",
+                       help="canonical, artisynth, artimate or 9 numbers (default: canonical)")
+    p.add_argument("--bind-frame", type=int, metavar="N",
+                   help="recording sample (0-based) to bind the rig at (default: nearest the median shape)")
+    p.add_argument("--chain-bones", type=int, metavar="N", help="bones in the tongue chain (default 10)")
+    p.add_argument("--hinge", type=_hinge, metavar="X,Y,Z", help="jaw hinge in head axes, mm (default: fit)")
+    p.add_argument("--root-follows-jaw", action=argparse.BooleanOptionalAction, default=None,
+                   help="the tongue root moves with the mandible (default: yes)")
+    p.add_argument("--volume-preserve", action=argparse.BooleanOptionalAction, default=None,
+                   help="Spline IK preserves the tongue's volume (default: no)")
+    p.add_argument("--markers", action=argparse.BooleanOptionalAction, default=None,
+                   help="small spheres at the coils (default: yes)")
+    p.add_argument("--marker-radius", type=float, metavar="MM", help="coil marker radius, mm (default 1.5)")
+    p.add_argument("--tongue-curve", choices=("segments", "single"), help="tongue midline curve(s)")
+    p.add_argument("--skin-weights", choices=("arc", "envelope"), help="tongue mesh weighting")
+
+
+def spec_from_args(args: argparse.Namespace, rec: Any) -> RigSpec:
+    """The RigSpec for ``rec`` that the parsed ``build`` flags describe (unset flags: defaults)."""
+    from .roles import load_references_toml, load_roles_toml, parse_roles
+
+    fields: dict[str, Any] = {}
+    if args.roles:
+        fields["roles"] = parse_roles(args.roles)
+    elif args.roles_file:
+        fields["roles"] = load_roles_toml(args.roles_file)
+        refs = load_references_toml(args.roles_file)
+        if refs is not None:
+            fields["references"] = refs
+    for part in _PARTS:
+        mesh = getattr(args, part)
+        if mesh:
+            if not Path(mesh).is_file():
+                raise ValueError(f"{mesh}: no such {part} mesh file")
+            fields[f"{part}_mesh"] = os.path.abspath(mesh)
+        for key in ("units", "axes"):
+            value = getattr(args, f"{part}_{key}")
+            if value is not None:
+                fields[f"{part}_{key}"] = value
+    simple = {"bind_frame": "bind_frame", "chain_bones": "chain_bones", "hinge": "hinge_mm",
+              "root_follows_jaw": "root_follows_jaw", "volume_preserve": "volume_preserve",
+              "markers": "markers", "marker_radius": "marker_radius_mm", "tongue_curve": "tongue_curve",
+              "skin_weights": "skin_weights"}
+    for flag, field in simple.items():
+        value = getattr(args, flag)
+        if value is not None:
+            fields[field] = value
+    fields.setdefault("name", f"EMA {Path(args.input).stem}")
+    return RigSpec.from_recording(rec, **fields)
+
+
+# --------------------------------------------------------------------- build
+def _read(args: argparse.Namespace) -> Any:
+    from ..ema_bvh.readers import read_recording
+
+    layout = None if args.layout in (None, "auto") else args.layout
+    rec = read_recording(args.input, layout=layout, units=args.units)
+    rec.meta.setdefault("path", str(args.input))
+    return rec
+
+
+def _build(args: argparse.Namespace) -> int:
+    from .blender_scene import check_blend_path
+
+    out = check_blend_path(args.output)
+    rec = _read(args)
+    spec = spec_from_args(args, rec)
+    try:
+        import bpy  # noqa: F401 - fail here, before any work, when Blender is missing
+    except ImportError:
+        raise RuntimeError("ema-rig build " + _NO_BPY.format(command="build")) from None
+    from .blender_scene import build_scene, new_scene, save_blend
+
+    scene = None if args.keep_scene else new_scene()
+    try:
+        _, rig = build_scene(rec, spec, name=Path(args.input).stem, scene=scene,
+                             set_frame_range=args.frame_range)
+    except ImportError as exc:
+        raise _missing_module(exc, "build") from None
+    save_blend(out)
+    bones = len(rig.armature.data.bones) if rig.armature is not None else 0
+    print(f"{out}: {rig.collection.name}, {rec.n_coils} coils, {rec.n_frames} samples, {bones} bones, "
+          f"bound at sample {rig.bind_frame}")
+    for note in rig.notes:
+        print(f"note: {note}")
+    return 0
+
+
+def add_build(subparsers: argparse._SubParsersAction) -> None:
+    """``ema-rig build INPUT … -o scene.blend``."""
+    p = subparsers.add_parser("build", help="build a rigged, animated .blend from a recording",
+                              description="Read a recording (any supported format or BVH), add its coils "
+                                          "to a new scene, build the tongue/jaw rig and save a .blend.")
+    p.add_argument("input", help="recording (.ema/.pos/.tsv/.txt/.bvh)")
+    p.add_argument("-o", "--output", required=True, metavar="SCENE.blend", help="the .blend to write")
+    p.add_argument("--layout", help=f"EST channel layout ({', '.join(_LAYOUTS)}) or a TOML map (default: auto)")
+    p.add_argument("--units", choices=("mm", "cm", "m", "0.01mm"), help="unit of the positions in the file")
+    p.add_argument("--frame-range", action=argparse.BooleanOptionalAction, default=True,
+                   help="make the scene's frame range cover the recording (default: yes)")
+    p.add_argument("--keep-scene", action="store_true",
+                   help="add to the file Blender has open (blender -b base.blend --python …) instead of "
+                        "an empty one")
+    _add_spec_flags(p)
+    p.set_defaults(func=_build)
+
+
+# --------------------------------------------------------------------- demo
+def _demo(args: argparse.Namespace) -> int:
+    try:
+        import bpy  # noqa: F401
+    except ImportError:
+        raise RuntimeError("ema-rig demo " + _NO_BPY.format(command="demo")) from None
+    from .demo import run_demo
+
+    out = Path(args.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    try:
+        demo = run_demo(out, duration_s=args.duration, seed=args.seed,
+                        log=None if args.quiet else lambda line: print(line, flush=True))
+    except ImportError as exc:
+        raise _missing_module(exc, "demo") from None
+    files = ", ".join(str(p) for p in demo.files.values())
+    print(f"demo done in {time.perf_counter() - start:.1f} s: {files}")
+    return 0
+
+
+def add_demo(subparsers: argparse._SubParsersAction) -> None:
+    """``ema-rig demo -o DIR``."""
+    p = subparsers.add_parser("demo", help="the built-in synthetic speaker as a rigged .blend with sound",
+                              description="Write DIR/synthetic.bvh, DIR/synthetic.wav and DIR/demo.blend: "
+                                          "the synthetic speaker with built-in meshes, rigged and animated, "
+                                          "with the speech as a sound strip.")
+    p.add_argument("-o", "--output-dir", required=True, metavar="DIR", help="folder for the demo files")
+    p.add_argument("--duration", type=float, default=3.0, metavar="S", help="seconds of speech (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="syllable sequence seed (default 0)")
+    p.add_argument("-q", "--quiet", action="store_true", help="print only the final line")
+    p.set_defaults(func=_demo)
