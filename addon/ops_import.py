@@ -209,7 +209,43 @@ def _menu_import(self: bpy.types.Menu, _context: bpy.types.Context) -> None:
     self.layout.operator(EMA_OT_import_bvh.bl_idname, text="EMA BVH (.bvh)")
 
 
-CLASSES = (EMA_OT_import_recording, EMA_OT_import_bvh, EMA_FH_recording, EMA_FH_bvh)
+class EMA_OT_use_armature(bpy.types.Operator):
+    """Use the bones of the active armature (from Blender's own BVH import) as EMA coils"""
+
+    bl_idname = "ema.use_armature"
+    bl_label = "Use Armature as Coils"
+    bl_options = frozenset({"REGISTER", "UNDO"})
+
+    scale: FloatProperty(
+        name="Scale",
+        description="Multiply the bone positions: 1 if the BVH was imported with Scale 0.001 "
+        "(millimetres to metres), 0.001 if it was imported at Scale 1",
+        default=1.0,
+        min=1e-6,
+        soft_max=1.0,
+    )
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        ob = context.active_object
+        return ob is not None and ob.type == "ARMATURE"
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        from ..rigging.blender_coils import coils_from_armature
+
+        try:
+            coll = coils_from_armature(context.active_object, scale=self.scale, scene=context.scene)
+        except (ValueError, RuntimeError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        settings = getattr(context.scene, "ema_rig", None)
+        if settings is not None:
+            settings.recording = coll
+        self.report({"INFO"}, f"{len(coll.all_objects)} objects in {coll.name}")
+        return {"FINISHED"}
+
+
+CLASSES = (EMA_OT_import_recording, EMA_OT_import_bvh, EMA_OT_use_armature, EMA_FH_recording, EMA_FH_bvh)
 
 
 def register_menus() -> None:

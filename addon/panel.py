@@ -27,6 +27,8 @@ class EMA_PT_recording(bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("ema.import_recording", text="Import", icon="IMPORT")
         row.operator("ema.import_bvh", text="Import BVH", icon="IMPORT")
+        if context.active_object is not None and context.active_object.type == "ARMATURE":
+            layout.operator("ema.use_armature", icon="ARMATURE_DATA")
 
         settings = getattr(context.scene, "ema_rig", None)
         if settings is not None:
