@@ -8,6 +8,7 @@ This package never imports ``bpy``: it runs and is tested in any Python.
     >>> write_bvh(rec, "fsew0_001.bvh")
 """
 
+from .ag500_model import forward_amplitudes
 from .bvh import BvhWriteReport, read_bvh, write_bvh
 from .carstens import Amplitudes, read_amplitudes, read_carstens_text, read_pos, write_pos
 from .errors import EmaFormatError
@@ -17,6 +18,7 @@ from .ndi import read_ndi_tsv
 from .processing import fill_gaps, head_correct, lowpass, process, resample
 from .readers import FORMATS, read_recording, sniff_format
 from .recording import Recording
+from .solver import solve_amplitude_file, solve_amplitudes, write_amp
 
 __all__ = [
     "Amplitudes",
@@ -28,6 +30,7 @@ __all__ = [
     "Recording",
     "est_to_recording",
     "fill_gaps",
+    "forward_amplitudes",
     "head_correct",
     "lowpass",
     "process",
@@ -41,7 +44,10 @@ __all__ = [
     "read_recording",
     "resample",
     "sniff_format",
+    "solve_amplitude_file",
+    "solve_amplitudes",
     "write_bvh",
+    "write_amp",
     "write_est",
     "write_pos",
 ]

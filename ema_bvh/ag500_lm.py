@@ -20,6 +20,7 @@ from .ag500_model import TRANSMITTER_AXES, TRANSMITTER_POSITIONS_MM, _terms
 __all__ = ["Fit", "global_search", "levenberg_marquardt", "search_grid"]
 
 _LAMBDA0, _LAMBDA_MAX = 1e-3, 1e10
+_FTOL = 1e-9  # relative cost change below which a noisy fit counts as converged
 
 
 @dataclasses.dataclass
@@ -32,21 +33,23 @@ class Fit:
     iterations: np.ndarray  # (N,) int
     converged: np.ndarray  # (N,) bool: step below tol before max_iter, finite
 
-    def take(self, other: Fit, mask: np.ndarray) -> None:
-        """Replace the samples where ``mask`` holds with those of ``other`` (same length)."""
-        for name in ("positions", "axes", "cost", "iterations", "converged"):
-            getattr(self, name)[mask] = getattr(other, name)[mask]
-
 
 def _tangents(o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Orthonormal tangent vectors ê_φ, ê_θ (3, N) of unit axes ``o`` (3, N); defined at the poles too."""
     ct = np.hypot(o[0], o[1])
+    u = np.empty_like(o)
+    v = np.empty_like(o)
     pole = ct < 1e-12
-    safe = np.where(pole, 1.0, ct)
-    cp = np.where(pole, 1.0, o[0] / safe)
-    sp = np.where(pole, 0.0, o[1] / safe)
-    st = o[2]
-    return np.stack([-sp, cp, np.zeros_like(cp)]), np.stack([-st * cp, -st * sp, ct])
+    if pole.any():  # exactly vertical: any φ will do
+        o = o.copy()
+        o[0, pole], ct[pole] = 1e-12, 1e-12
+    u[0] = -o[1] / ct
+    u[1] = o[0] / ct
+    u[2] = 0.0
+    np.multiply(u[1], -o[2], out=v[0])
+    np.multiply(u[0], o[2], out=v[1])
+    v[2] = ct
+    return u, v
 
 
 def _evaluate(a, k, p, o):
@@ -55,42 +58,35 @@ def _evaluate(a, k, p, o):
         model, jp, jo = _terms(p, o, k, jacobian=True)
         u, v = _tangents(o)
         r = a - model
-        cost = np.sum(r * r, axis=0)
-        ja = jo[0] * u[0] + jo[1] * u[1] + jo[2] * u[2]
-        jb = jo[0] * v[0] + jo[1] * v[1] + jo[2] * v[2]
-        jac = np.concatenate([jp, ja[None], jb[None]])
+        cost = np.einsum("kn,kn->n", r, r)
+        jac = np.empty((5, *r.shape))
+        jac[:3] = jp
+        np.einsum("akn,an->kn", jo, u, out=jac[3])
+        np.einsum("akn,an->kn", jo, v, out=jac[4])
     cost[~np.isfinite(cost)] = np.inf
     return r, cost, jac, u, v
 
 
-def _cholesky_solve(h: np.ndarray, g: np.ndarray) -> np.ndarray:
+def _solve5(h: np.ndarray, g: np.ndarray) -> np.ndarray:
     """Solve the stacked symmetric positive definite systems ``h`` (5, 5, N) x = ``g`` (5, N).
 
-    Written out over the short axes so each operation runs over all N samples
-    (np.linalg.solve on (N, 5, 5) is several times slower).  Non-positive pivots
-    give NaN, which the caller treats as a failed step.
+    Gaussian elimination written over the short axes so that each step runs over
+    all N samples (np.linalg.solve on (N, 5, 5) is several times slower for
+    large N, faster for a handful).  Singular systems give non-finite x.
     """
-    n = h.shape[0]
-    lo = [[None] * n for _ in range(n)]
-    for i in range(n):
-        for j in range(i + 1):
-            s = h[i, j].copy()
-            for q in range(j):
-                s -= lo[i][q] * lo[j][q]
-            lo[i][j] = np.sqrt(s) if i == j else s / lo[j][j]
-    y = [None] * n
-    for i in range(n):
-        s = g[i].copy()
-        for q in range(i):
-            s -= lo[i][q] * y[q]
-        y[i] = s / lo[i][i]
-    x = [None] * n
-    for i in reversed(range(n)):
-        s = y[i].copy()
-        for q in range(i + 1, n):
-            s -= lo[q][i] * x[q]
-        x[i] = s / lo[i][i]
-    return np.stack(x)
+    n_sys = h.shape[-1]
+    if n_sys < 64:
+        return np.linalg.solve(h.transpose(2, 0, 1), g.T[..., None])[..., 0].T
+    h, g = h.copy(), g.copy()
+    for i in range(4):
+        f = h[i + 1:, i] / h[i, i]
+        h[i + 1:, i + 1:] -= f[:, None] * h[i, i + 1:][None]
+        g[i + 1:] -= f * g[i]
+    x = np.empty_like(g)
+    x[4] = g[4] / h[4, 4]
+    for i in range(3, -1, -1):
+        x[i] = (g[i] - np.einsum("kn,kn->n", h[i, i + 1:], x[i + 1:])) / h[i, i]
+    return x
 
 
 def levenberg_marquardt(
@@ -104,10 +100,13 @@ def levenberg_marquardt(
 ) -> Fit:
     """Minimise Σ (amps − model)² for every sample (N, 6) from its start pose; λ adapted per sample.
 
-    Converged: a nearly undamped step (λ ≤ 0.01) moved the position by less than
+    Converged: an undamped (Gauss-Newton) step moved the position by less than
     ``tol`` mm and the axis by less than ``tol`` degrees; with Gauss-Newton's
     quadratic convergence the pose is then far closer than ``tol`` to the
-    minimum.  Samples drop out of the working set as they finish.
+    minimum.  λ (relative to diag JᵀJ) drops to 0 while the linear model
+    predicts the cost reduction well (gain ratio > 0.75) and grows ×10 when it
+    predicts badly (< 0.25) or the step is rejected.  Samples leave the working
+    set as they finish.
     """
     n = len(amps)
     out = Fit(np.array(p0, dtype=np.float64, copy=True).reshape(n, 3),
@@ -126,24 +125,26 @@ def levenberg_marquardt(
     for it in range(1, max_iter + 1):
         h = np.einsum("akn,bkn->abn", jac, jac)
         g = np.einsum("akn,kn->an", jac, r)
-        h0 = h.copy()
         with np.errstate(all="ignore"):
-            for i in range(5):
-                h[i, i] += lam * np.maximum(h[i, i], 1e-30)
-            step = _cholesky_solve(h, g)
+            damp = lam * np.maximum(h.reshape(25, -1)[::6], 1e-30)  # λ · diag(JᵀJ)
+            h.reshape(25, -1)[::6] += damp
+            step = _solve5(h, g)
             ok = np.isfinite(step).all(axis=0)
-            step[:, ~ok] = 0.0
+            if not ok.all():
+                step[:, ~ok] = 0.0
+            predicted = np.einsum("an,an->n", step, g + damp * step)  # cost drop of the linear model
             p_new = p + step[:3]
             o_new = o + step[3] * u + step[4] * v
-            o_new /= np.linalg.norm(o_new, axis=0)
-            predicted = np.sum(step * (2.0 * g - np.einsum("abn,bn->an", h0, step)), axis=0)
+            o_new /= np.sqrt(np.einsum("an,an->n", o_new, o_new))
         r_new, cost_new, jac_new, u_new, v_new = _evaluate(a, kk, p_new, o_new)
         better = (cost_new < cost) & ok
         with np.errstate(all="ignore"):
             gain = (cost - cost_new) / predicted
         small = (np.abs(step[:3]).max(axis=0) < tol) & (np.abs(step[3:]).max(axis=0) < tol_rad) & ok
-        # a small step means convergence only when it was the undamped Gauss-Newton step
-        done = (small & (lam == 0.0)) | (better & (cost_new == 0.0))
+        # a small step means convergence only when it was the undamped Gauss-Newton step; in a flat
+        # valley of a non-zero residual (noise) stop when neither the model nor the data promise a gain
+        flat = ok & (predicted <= _FTOL * cost) & (np.abs(cost - cost_new) <= _FTOL * cost)
+        done = (small & (lam == 0.0)) | (better & (cost_new == 0.0)) | flat
         if better.all():
             p, o, r, cost, jac, u, v = p_new, o_new, r_new, cost_new, jac_new, u_new, v_new
         elif better.any():
@@ -151,9 +152,10 @@ def levenberg_marquardt(
                 old[:, better] = new[:, better]
             cost[better] = cost_new[better]
             jac[..., better] = jac_new[..., better]
-        # trust Gauss-Newton (λ = 0) while the linear model predicts the gain well
-        lam = np.where(better, np.where(gain > 0.75, 0.0, lam * 0.3),
-                       np.where(lam == 0.0, _LAMBDA0, lam * 10.0))
+        # gain ratio rule: a good linear model (> 0.75) → Gauss-Newton; a poor one (< 0.25, also for an
+        # accepted step: oscillation in a curved valley) → damp ten times more
+        lam = np.where(better & (gain > 0.75), 0.0,
+                       np.where(better & (gain >= 0.25), lam, np.maximum(lam * 10.0, _LAMBDA0)))
         finished = done | (lam > _LAMBDA_MAX) | ~np.isfinite(cost)
         if it == max_iter:
             finished[:] = True
@@ -211,7 +213,7 @@ def global_search(
     amps: np.ndarray,
     k: np.ndarray,
     *,
-    n_starts: int = 4,
+    n_starts: int = 8,
     radius_mm: float = 180.0,
     step_mm: float = 30.0,
     max_iter: int = 100,

@@ -35,9 +35,11 @@ __all__ = [
     "TRANSMITTER_AXES",
     "TRANSMITTER_POSITIONS_MM",
     "H0",
+    "SYSTEM",
     "forward_amplitudes",
     "forward_jacobian",
     "normalize_angles",
+    "scale_factors",
 ]
 
 #: Transmitter mounting radius (TAPAD frame, metres), ``private/trans2local.m``.
@@ -88,32 +90,34 @@ def scale_factors(calibration: np.ndarray | None = None) -> np.ndarray:
     return cal * _K_MM
 
 
+_T3 = TRANSMITTER_POSITIONS_MM.T[:, :, None]  # (3, 6, 1)
+_M3 = TRANSMITTER_AXES.T[:, :, None]
+_MT = np.ascontiguousarray(TRANSMITTER_AXES)  # (6, 3): rows μ_i
+_TT = np.ascontiguousarray(TRANSMITTER_POSITIONS_MM)
+_MD0 = np.sum(TRANSMITTER_AXES * TRANSMITTER_POSITIONS_MM, axis=1)[:, None]  # μ_i · t_i
+_TT2 = np.sum(TRANSMITTER_POSITIONS_MM**2, axis=1)[:, None]
+
+
 def _terms(p: np.ndarray, o: np.ndarray, k: np.ndarray, jacobian: bool):
     """Amplitudes ``(6, N)`` and optionally dA/dp, dA/do ``(3, 6, N)``; inputs ``p, o`` (3, N), ``k`` (6, N|1).
 
-    Samples run along the last (contiguous) axis, so every numpy call works on
-    long rows; the transmitter loop is the short leading axis.
+    Samples run along the last (contiguous) axis so that each numpy call works
+    on long rows; with ``d = p − t_i`` the dot products are expanded
+    (``μ·d = μ·p − μ·t``, …) into small matrix products.
     """
-    t, m = TRANSMITTER_POSITIONS_MM[:, :, None], TRANSMITTER_AXES[:, :, None]
-    dx, dy, dz = p[0] - t[:, 0], p[1] - t[:, 1], p[2] - t[:, 2]
-    ox, oy, oz = o[0], o[1], o[2]
-    mx, my, mz = m[:, 0], m[:, 1], m[:, 2]
-    ir2 = 1.0 / (dx * dx + dy * dy + dz * dz)
-    ir3 = ir2 * np.sqrt(ir2)
-    md = dx * mx + dy * my + dz * mz
-    do = dx * ox + dy * oy + dz * oz
-    mo = ox * mx + oy * my + oz * mz
-    c = 3.0 * md * ir2  # field g = ir3 (c d − m)
-    kg = k * ir3
+    md = _MT @ p - _MD0  # μ_i · d
+    mo = _MT @ o  # μ_i · o
+    do = np.sum(p * o, axis=0) - _TT @ o  # d · o
+    ir2 = 1.0 / (np.sum(p * p, axis=0) - 2.0 * (_TT @ p) + _TT2)
+    kg = k * ir2 * np.sqrt(ir2)  # k / ρ³
+    c = 3.0 * md * ir2  # field g = (c d − μ) / ρ³
     amps = kg * (c * do - mo)
     if not jacobian:
         return amps, None, None
-    # grad_d of (3 (m·d)(d·o)/ρ⁵ − (m·o)/ρ³) = 3/ρ⁵ (do m + md o + mo d − 5 md do d / ρ²)
-    k3 = 3.0 * kg * ir2
-    w = mo - 5.0 * md * do * ir2
-    jp = np.stack([k3 * (do * mx + md * ox + w * dx), k3 * (do * my + md * oy + w * dy),
-                   k3 * (do * mz + md * oz + w * dz)])
-    jo = np.stack([kg * (c * dx - mx), kg * (c * dy - my), kg * (c * dz - mz)])
+    d = p[:, None, :] - _T3
+    # grad_d of (3 (μ·d)(d·o)/ρ⁵ − (μ·o)/ρ³) = 3/ρ⁵ (do μ + md o + (mo − 5 md do / ρ²) d)
+    jp = (3.0 * kg * ir2) * (do * _M3 + md * o[:, None, :] + (mo - 5.0 * md * do * ir2) * d)
+    jo = kg * (c * d - _M3)
     return amps, jp, jo
 
 

@@ -74,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--single-root", action="store_true", help="dummy-root layout for single-skeleton readers")
     ap.add_argument("--scale", type=float, default=1.0, help="multiply positions (default 1.0: millimetres)")
+    ap.add_argument("--calibration", metavar="FILE",
+                    help="AG500 .amp: per-channel x transmitter factors (12 rows x 6, or .npy)")
     ap.add_argument("--keep-empty", action="store_true",
                     help="also write coils that have no valid sample (unused sockets), as zeros")
     proc = ap.add_argument_group("processing", "applied after reading, in this order "
@@ -116,14 +118,17 @@ def expand_inputs(inputs: Sequence[str]) -> list[tuple[Path, Path]]:
     return found
 
 
-def _read(source: str, layout: str | None, units: str | None):
+def _read(source: str, layout: str | None, units: str | None, calibration: str | None = None):
     if source == SYNTHETIC:
         from .synth import synthetic_recording
 
         return synthetic_recording()
     from .readers import read_recording
 
-    return read_recording(source, layout=layout, units=units)
+    options = {"calibration": calibration} if calibration else {}
+    if options and not source.lower().endswith(".amp"):
+        raise ValueError("--calibration applies to AG500 amplitude (.amp) files only")
+    return read_recording(source, layout=layout, units=units, **options)
 
 
 def _run_job(job: Job, opts: dict) -> Outcome:
@@ -134,7 +139,7 @@ def _run_job(job: Job, opts: dict) -> Outcome:
     try:
         with warnings.catch_warnings(record=True) as wlist:
             warnings.simplefilter("always")
-            rec = _read(job.source, opts["layout"], opts["units"])
+            rec = _read(job.source, opts["layout"], opts["units"], opts["calibration"])
             if opts["info"]:
                 info = rec.summary()
                 info["file"] = job.source
@@ -209,6 +214,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "scale": args.scale,
         "info": args.info,
         "keep_empty": args.keep_empty,
+        "calibration": args.calibration,
         "processing": {
             "rms_max": args.rms_max,
             "head_correct": args.head_correct,

@@ -88,3 +88,33 @@ def test_never_valid_coils_left_out_unless_asked(tmp_path, capsys):
     assert "nose" not in read_bvh(tmp_path / "a.bvh").coils
     assert cli.main([str(src), "-o", str(tmp_path / "b.bvh"), "--keep-empty"]) == 0
     assert "nose" in read_bvh(tmp_path / "b.bvh").coils
+
+
+def test_amplitude_file_solved_head_corrected_and_filtered(tmp_path):
+    """The issue's example: ema2bvh raw.amp -o out.bvh --head-correct ... --filter 20."""
+    from ema_rig.ema_bvh.axes import CARSTENS_TO_CANONICAL, to_canonical
+    from ema_rig.ema_bvh import forward_amplitudes, write_amp
+
+    rec = synthetic_recording(duration_s=0.5)
+    centred = rec.positions - rec.positions.reshape(-1, 3).mean(axis=0)
+    pos_c = to_canonical(centred, CARSTENS_TO_CANONICAL.T)  # canonical -> Carstens axes
+    axes_c = to_canonical(rec.orientations, CARSTENS_TO_CANONICAL.T)
+    amps = forward_amplitudes(pos_c, axes_c)
+    raw = tmp_path / "raw.amp"
+    write_amp(raw, amps)
+    calib = tmp_path / "calib.txt"
+    calib.write_text("# unit factors\n" + "\n".join(["1 1 1 1 1 1"] * 12) + "\n")
+
+    plain = tmp_path / "plain.bvh"
+    assert cli.main([str(raw), "-o", str(plain), "--calibration", str(calib)]) == 0
+    solved = read_bvh(plain)
+    assert solved.coils == tuple(f"Ch{i}" for i in range(1, 11))  # the two empty channels are left out
+    np.testing.assert_allclose(solved.positions, centred, atol=2e-3)
+
+    out = tmp_path / "out.bvh"
+    refs = ",".join(f"Ch{rec.index(c) + 1}" for c in ("ref", "nose", "head_left", "head_right"))
+    assert cli.main([str(raw), "-o", str(out), "--head-correct", refs, "--filter", "20"]) == 0
+    clean = read_bvh(out)
+    head = [rec.index(c) for c in ("ref", "nose", "head_left", "head_right")]
+    # after head correction the head references are still
+    assert clean.positions[:, head].std(axis=0).max() < 0.05
