@@ -92,8 +92,8 @@ def test_never_valid_coils_left_out_unless_asked(tmp_path, capsys):
 
 def test_amplitude_file_solved_head_corrected_and_filtered(tmp_path):
     """The issue's example: ema2bvh raw.amp -o out.bvh --head-correct ... --filter 20."""
-    from ema_rig.ema_bvh.axes import CARSTENS_TO_CANONICAL, to_canonical
     from ema_rig.ema_bvh import forward_amplitudes, write_amp
+    from ema_rig.ema_bvh.axes import CARSTENS_TO_CANONICAL, to_canonical
 
     rec = synthetic_recording(duration_s=0.5)
     centred = rec.positions - rec.positions.reshape(-1, 3).mean(axis=0)
