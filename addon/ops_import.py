@@ -186,7 +186,7 @@ class EMA_FH_recording(bpy.types.FileHandler):
     bl_idname = "EMA_FH_recording"
     bl_label = "EMA recording"
     bl_import_operator = "ema.import_recording"
-    bl_file_extensions = ".ema;.pos;.tsv"
+    bl_file_extensions = ".ema;.pos;.amp;.tsv"
 
     @classmethod
     def poll_drop(cls, context: bpy.types.Context) -> bool:
