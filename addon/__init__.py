@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import bpy
 
-from . import ops_import, ops_rig, panel, props, props_rig
+from . import ops_eval, ops_geometry, ops_import, ops_rig, panel, props, props_rig
 
 CLASSES: tuple[type, ...] = (
     *props_rig.CLASSES,
     *props.CLASSES,
     *ops_import.CLASSES,
     *ops_rig.CLASSES,
+    *ops_eval.CLASSES,
+    *ops_geometry.CLASSES,
     *panel.CLASSES,
 )
 

@@ -1,9 +1,12 @@
 """3D Viewport sidebar tab "EMA": Recording (bl_order 0), Rig (10) with its sub-panels.
 
-Later sections take the free places: Evaluate (bl_order 20), Render (30).
+Geometry (bl_order 15): maxilla registration and mesh clean-up; Evaluate (20): evaluation,
+glTF export and labels; Render takes 30.
 """
 
 from __future__ import annotations
+
+import math
 
 import bpy
 
@@ -171,4 +174,59 @@ class EMA_PT_rig_options(_RigSection, bpy.types.Panel):
             layout.prop(rig, "marker_radius_mm")
 
 
-CLASSES = (EMA_PT_recording, EMA_PT_rig, EMA_PT_rig_roles, EMA_PT_rig_meshes, EMA_PT_rig_options)
+class EMA_PT_geometry(_RigSection, bpy.types.Panel):
+    """Fit a maxilla mesh onto the recording's palate contour; clean and decimate the active mesh"""
+
+    bl_idname = "EMA_PT_geometry"
+    bl_label = "Geometry"
+    bl_order = 15
+    bl_options = frozenset({"DEFAULT_CLOSED"})
+
+    def draw(self, context: bpy.types.Context) -> None:
+        from .ops_geometry import RMS_PROP
+
+        layout = self.layout
+        settings = context.scene.ema_rig
+        layout.prop(settings, "maxilla")
+        row = layout.row(align=True)
+        row.prop(settings, "use_incisor")
+        row.prop(settings, "carry_selected")
+        layout.operator("ema.register_maxilla", icon="SNAP_ON")
+        if settings.maxilla is not None and RMS_PROP in settings.maxilla:
+            layout.label(text=f"Last fit: rms {float(settings.maxilla[RMS_PROP]):.2f} mm", icon="CHECKMARK")
+        layout.separator()
+        layout.prop(settings, "target_vertices")
+        layout.operator("ema.prepare_mesh", icon="MOD_DECIM").target_vertices = settings.target_vertices
+
+
+class EMA_PT_evaluate(_RigSection, bpy.types.Panel):
+    """How well the rig follows the coils (last mean r), glTF export and label markers"""
+
+    bl_idname = "EMA_PT_evaluate"
+    bl_label = "Evaluate"
+    bl_order = 20
+
+    def draw(self, context: bpy.types.Context) -> None:
+        from ..rigging.blender_eval import OFFSET_PROP, RESULT_PROP
+
+        layout = self.layout
+        recording = active_recording(context.scene)
+        rig = _rig_collection(recording)
+        if rig is None:
+            layout.label(text="Build a rig to evaluate or export it", icon="INFO")
+        else:
+            col = layout.column(align=True)
+            col.operator("ema.evaluate_rig", text="Evaluate", icon="GRAPH")
+            if RESULT_PROP in rig:
+                r, offset = float(rig[RESULT_PROP]), float(rig.get(OFFSET_PROP, float("nan")))
+                text = "Mean r: n/a" if math.isnan(r) else f"Mean r {r:.3f}"
+                if not math.isnan(offset):
+                    text += f", offset {offset:.2f} mm"
+                col.label(text=text, icon="CHECKMARK")
+            layout.operator("ema.export_gltf", text="Export glTF", icon="EXPORT")
+        if recording is not None:
+            layout.operator("ema.add_labels", text="Add Labels", icon="MARKER_HLT")
+
+
+CLASSES = (EMA_PT_recording, EMA_PT_rig, EMA_PT_rig_roles, EMA_PT_rig_meshes, EMA_PT_rig_options, EMA_PT_geometry,
+           EMA_PT_evaluate)

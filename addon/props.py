@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import bpy
-from bpy.props import BoolProperty, PointerProperty
+from bpy.props import BoolProperty, IntProperty, PointerProperty
 
 from .props_rig import EMA_PG_rig
 
 
 def _is_recording(_self: bpy.types.PropertyGroup, collection: bpy.types.Collection) -> bool:
     return hasattr(collection.get("ema_recording"), "to_dict")
+
+
+def _is_mesh(_self: bpy.types.PropertyGroup, ob: bpy.types.Object) -> bool:
+    return ob.type == "MESH"
 
 
 def _recording_changed(self: EMA_PG_scene, _context: bpy.types.Context | None) -> None:
@@ -37,6 +41,22 @@ class EMA_PG_scene(bpy.types.PropertyGroup):
         default=False,
     )
     rig: PointerProperty(type=EMA_PG_rig, name="Rig", description="Settings of the rig the Build button makes")
+    maxilla: PointerProperty(
+        name="Maxilla", type=bpy.types.Object, poll=_is_mesh,
+        description="Maxilla mesh object that Register to EMA moves onto the recording's palate contour",
+    )
+    use_incisor: BoolProperty(
+        name="Incisor Landmark", default=True,
+        description="Tie the maxilla's incisal point to the upper-incisor coil (when the recording has one)",
+    )
+    carry_selected: BoolProperty(
+        name="Carry Selected", default=False,
+        description="Move the other selected mesh objects (e.g. an MRI tongue) with the maxilla",
+    )
+    target_vertices: IntProperty(
+        name="Target Vertices", default=7000, min=4,
+        description="Vertex count Clean and Decimate reduces the active mesh to",
+    )
 
 
 CLASSES = (EMA_PG_scene,)

@@ -7,6 +7,7 @@ so a failed run never leaves a half-written scene file behind.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -75,8 +76,12 @@ def add_sound_strip(scene: bpy.types.Scene, wav_path: str | os.PathLike, *,
     t0 = float(recording_info(recording).get("time_start_s", 0.0)) if recording is not None else 0.0
     frame = float(frame_start) + (float(audio_start_s) - t0) * scene.render.fps / scene.render.fps_base
     editor = scene.sequence_editor or scene.sequence_editor_create()
-    strip = editor.strips.new_sound(name, str(path), channel=channel, frame_start=round(frame))
-    strip.frame_start = frame
+    # Strips start on whole frames (5.0 drops a fraction), so start on the frame at
+    # or before the audio's first sample and delay the sound by the remainder.
+    whole = math.floor(frame + 1e-9)
+    strip = editor.strips.new_sound(name, str(path), channel=channel, frame_start=whole)
+    strip.frame_start = whole
+    strip.sound_offset = max(0.0, (frame - whole) * scene.render.fps_base / scene.render.fps)
     scene.sync_mode = "AUDIO_SYNC"
     scene.use_audio_scrub = True
     return strip

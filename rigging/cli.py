@@ -1,4 +1,4 @@
-"""The ``ema-rig`` command: Blender-side tasks (rig building, the demo, extension packaging).
+"""The ``ema-rig`` command: rigs, the demo, videos, evaluation, glTF export, meshes and the extension zip.
 
 Each subcommand is added by one small ``_add_<name>(subparsers)`` function listed
 in :data:`SUBCOMMANDS`; it sets ``func`` to a handler taking the parsed
@@ -12,6 +12,9 @@ import sys
 from collections.abc import Callable, Sequence
 
 from .cli_build import add_build, add_demo
+from .cli_eval import add_evaluate, add_export
+from .cli_mesh import add_mesh
+from .cli_render import add_render
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 
@@ -36,6 +39,8 @@ def _add_extension(subparsers: argparse._SubParsersAction) -> None:
 
 #: Functions that each add one subcommand to the parser.
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_extension, add_build, add_demo]
+SUBCOMMANDS.append(add_render)
+SUBCOMMANDS.extend([add_evaluate, add_export, add_mesh])
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -150,6 +150,20 @@ def _read(args: argparse.Namespace) -> Any:
     return rec
 
 
+def _labels(args: argparse.Namespace) -> Path | None:
+    """The label file for ``--labels``: the one given, none (``none``), or a .lab/.TextGrid beside INPUT."""
+    from ..ema_bvh.labels import LABEL_SUFFIXES, find_companion
+
+    if args.labels is None:
+        return find_companion(args.input, LABEL_SUFFIXES)
+    if args.labels.strip().lower() == "none":
+        return None
+    path = Path(args.labels)
+    if not path.is_file():
+        raise ValueError(f"{args.labels}: no such label file")
+    return path
+
+
 def _build(args: argparse.Namespace) -> int:
     from .blender_scene import check_blend_path
 
@@ -157,21 +171,29 @@ def _build(args: argparse.Namespace) -> int:
     rec = _read(args)
     spec = spec_from_args(args, rec)
     try:
-        import bpy  # noqa: F401 - fail here, before any work, when Blender is missing
+        import bpy  # fail here, before any work, when Blender is missing
     except ImportError:
         raise RuntimeError("ema-rig build " + _NO_BPY.format(command="build")) from None
     from .blender_scene import build_scene, new_scene, save_blend
 
+    labels = _labels(args)  # a missing --labels file fails before the build
     scene = None if args.keep_scene else new_scene()
     try:
-        _, rig = build_scene(rec, spec, name=Path(args.input).stem, scene=scene,
-                             set_frame_range=args.frame_range)
+        coll, rig = build_scene(rec, spec, name=Path(args.input).stem, scene=scene,
+                                set_frame_range=args.frame_range)
     except ImportError as exc:
         raise _missing_module(exc, "build") from None
+    markers = []
+    if labels is not None:
+        from .blender_labels import add_labels_for_recording
+
+        markers = add_labels_for_recording(bpy.context.scene, coll, labels, offset_s=args.audio_offset)
     save_blend(out)
     bones = len(rig.armature.data.bones) if rig.armature is not None else 0
     print(f"{out}: {rig.collection.name}, {rec.n_coils} coils, {rec.n_frames} samples, {bones} bones, "
           f"bound at sample {rig.bind_frame}")
+    if labels is not None:
+        print(f"labels: {len(markers)} timeline markers from {labels}")
     for note in rig.notes:
         print(f"note: {note}")
     return 0
@@ -191,6 +213,11 @@ def add_build(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--keep-scene", action="store_true",
                    help="add to the file Blender has open (blender -b base.blend --python …) instead of "
                         "an empty one")
+    p.add_argument("--labels", metavar="FILE",
+                   help="segment labels (.lab/.TextGrid) as timeline markers; 'none' for no markers "
+                        "(default: a label file named like INPUT beside it, if any)")
+    p.add_argument("--audio-offset", type=float, default=0.0, metavar="S",
+                   help="audio (label) time minus EMA time, s (default 0: both clocks start together)")
     _add_spec_flags(p)
     p.set_defaults(func=_build)
 
@@ -218,7 +245,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 def add_demo(subparsers: argparse._SubParsersAction) -> None:
     """``ema-rig demo -o DIR``."""
-    p = subparsers.add_parser("demo", help="the built-in synthetic speaker as a rigged .blend with sound",
+    p = subparsers.add_parser("demo", help="the built-in synthetic speaker: video with sound, evaluation, .blend, .glb",
                               description="Write DIR/synthetic.bvh, DIR/synthetic.wav and DIR/demo.blend: "
                                           "the synthetic speaker with built-in meshes, rigged and animated, "
                                           "with the speech as a sound strip.")

@@ -86,6 +86,36 @@ def _save(demo: Demo) -> None:
     demo.files["blend"] = save_blend(demo.out_dir / "demo.blend")
 
 
+def _render(demo: Demo) -> None:
+    from .render import render_video, setup_render
+
+    # small and FXAA keep the demo short on a CPU (about 0.2 s per frame on 2 cores); the scene's own fps
+    frames = demo.scene.frame_start, demo.scene.frame_end
+    setup = setup_render(demo.scene, demo.rig, view="sagittal", resolution=(480, 270), render_aa="FXAA")
+    demo.files["mp4"] = render_video(setup, demo.out_dir / "demo.mp4").path
+    demo.scene.frame_start, demo.scene.frame_end = frames  # later steps see the scene's own range
+
+
+def _evaluate(demo: Demo) -> None:
+    from .blender_eval import save_evaluation
+
+    try:
+        import matplotlib  # noqa: F401 - the plot is optional (Blender's own Python has no matplotlib)
+        plot = demo.out_dir / "evaluation.png"
+    except ImportError:
+        plot = None
+    demo.files["evaluation"] = demo.out_dir / "evaluation.json"
+    save_evaluation(demo.rig, demo.files["evaluation"], plot)  # before "save": the .blend keeps the mean r
+    if plot is not None:
+        demo.files["plot"] = plot
+
+
+def _export(demo: Demo) -> None:
+    from .export import export_gltf
+
+    demo.files["glb"] = export_gltf(demo.rig, demo.out_dir / "demo.glb")
+
+
 #: The demo, in order; append ``(name, function)`` pairs to extend it.
 DEMO_STEPS: list[DemoStep] = [
     ("speaker", _speaker),
@@ -94,7 +124,10 @@ DEMO_STEPS: list[DemoStep] = [
     ("scene", _scene),
     ("rig", _rig),
     ("sound", _sound),
+    ("evaluate", _evaluate),
     ("save", _save),
+    ("render", _render),
+    ("export", _export),
 ]
 
 

@@ -1,0 +1,203 @@
+"""Evaluate, glTF export and label operators (thin glue over :mod:`ema_rig.rigging`).
+
+Each gathers its properties, calls one library function and reports.  Errors
+are reported and return CANCELLED; the library functions leave the scene as it
+was when they fail (the evaluation only stores its mean r once it succeeded).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import bpy
+from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
+
+from .props import active_recording
+
+#: What a failed evaluation, export or label import may raise.
+_ERRORS = (ValueError, OSError, RuntimeError, KeyError)
+
+
+def _message(exc: BaseException) -> str:
+    return " | ".join(str(exc).splitlines()) or type(exc).__name__
+
+
+def _rig_collection(context: bpy.types.Context) -> bpy.types.Collection | None:
+    from ..rigging.blender_rig import rig_collections
+
+    recording = active_recording(context.scene)
+    found = rig_collections(recording) if recording is not None else []
+    return found[0] if found else None
+
+
+def _poll_rig(cls: type[bpy.types.Operator], context: bpy.types.Context) -> bool:
+    if _rig_collection(context) is None:
+        cls.poll_message_set("Build a rig first")
+        return False
+    return True
+
+
+def _file_name(context: bpy.types.Context, suffix: str) -> str:
+    """``<recording>_<suffix>``, the default file name."""
+    from ..rigging.blender_coils import recording_info
+
+    name = str(recording_info(active_recording(context.scene)).get("name", "rig"))
+    return f"{bpy.path.clean_name(name)}_{suffix}"
+
+
+def _beside_blend(context: bpy.types.Context, suffix: str) -> str:
+    """The default file in the saved .blend's folder, else '' (the file browser asks)."""
+    if not bpy.data.filepath:
+        return ""
+    return str(Path(bpy.path.abspath("//")) / _file_name(context, suffix))
+
+
+class _SaveFile:
+    """Write next to the saved .blend by default; an unsaved file (or Shift) opens the file browser."""
+
+    filepath: StringProperty(name="File Path", subtype="FILE_PATH", options={"SKIP_SAVE"})
+    _suffix = ""
+
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        if not self.filepath:
+            self.filepath = _beside_blend(context, self._suffix)
+        if self.filepath and not getattr(event, "shift", False):
+            return self.execute(context)
+        self.filepath = self.filepath or _file_name(context, self._suffix)
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def target(self, context: bpy.types.Context) -> Path:
+        path = self.filepath or _beside_blend(context, self._suffix)
+        if not path:
+            raise ValueError("choose a file or save the .blend first (files go next to it)")
+        return Path(bpy.path.abspath(path))
+
+
+class EMA_OT_evaluate_rig(_SaveFile, bpy.types.Operator):
+    """Measure how closely the rig follows the coils (Pearson r, offsets); write JSON and a plot"""
+
+    bl_idname = "ema.evaluate_rig"
+    bl_label = "Evaluate Rig"
+    bl_options = frozenset({"REGISTER"})
+
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+    plot: BoolProperty(name="Plot", description="Also write the coil vs vertex plot as PNG (needs matplotlib)",
+                       default=True)
+    samples: IntProperty(name="Samples", description="Evaluate at most this many evenly spread samples",
+                         default=4000, min=2, soft_max=20000)
+    _suffix = "evaluation.json"
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return _poll_rig(cls, context)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        from ..rigging.blender_eval import save_evaluation
+
+        try:
+            path = self.target(context)
+            if path.suffix.lower() != ".json":
+                path = path.with_suffix(".json")
+            plot = path.with_suffix(".png") if self.plot else None
+            if plot is not None:
+                try:
+                    import matplotlib  # noqa: F401
+                except ImportError:
+                    plot = None
+                    self.report({"WARNING"}, "No plot: matplotlib is not installed in Blender's Python")
+            result, _ = save_evaluation(active_recording(context.scene), path, plot, frames=self.samples)
+        except _ERRORS as exc:
+            self.report({"ERROR"}, _message(exc))
+            return {"CANCELLED"}
+        mean_r, offset = result["mean_r"], result["mean_offset_mm"]
+        r_text = "n/a" if mean_r is None else f"{mean_r:.3f}"
+        off_text = "n/a" if offset is None else f"{offset:.2f} mm"
+        self.report({"INFO"}, f"Mean r {r_text}, mean offset {off_text} ({result['samples_used']} samples): "
+                              f"{path.name}" + (f", {plot.name}" if plot else ""))
+        return {"FINISHED"}
+
+
+class EMA_OT_export_gltf(_SaveFile, bpy.types.Operator):
+    """Bake the rig and export it as glTF 2.0 binary: skinned tongue, animated mandible, maxilla, coils"""
+
+    bl_idname = "ema.export_gltf"
+    bl_label = "Export glTF"
+    bl_options = frozenset({"REGISTER"})
+
+    filter_glob: StringProperty(default="*.glb", options={"HIDDEN"})
+    frame_step: IntProperty(name="Frame Step", description="Key every this many scene frames", default=1,
+                            min=1, soft_max=10)
+    coil_markers: BoolProperty(name="Coil Markers", description="Include the coil marker spheres", default=True)
+    _suffix = "rig.glb"
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return _poll_rig(cls, context)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        from ..rigging.export import export_gltf, export_notes
+
+        try:
+            path = self.target(context)
+            if path.suffix.lower() != ".glb":
+                path = path.with_suffix(".glb")
+            recording = active_recording(context.scene)
+            out = export_gltf(recording, path, frame_step=self.frame_step, markers=self.coil_markers)
+            notes = export_notes(recording)
+        except _ERRORS as exc:
+            self.report({"ERROR"}, _message(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Exported {out.name} ({out.stat().st_size / 1e6:.2f} MB)")
+        if notes:
+            self.report({"WARNING"}, "; ".join(notes))
+        return {"FINISHED"}
+
+
+class EMA_OT_add_labels(bpy.types.Operator):
+    """Add a timeline marker at the start of every label of a .lab / TextGrid file"""
+
+    bl_idname = "ema.add_labels"
+    bl_label = "Add Labels"
+    bl_options = frozenset({"REGISTER", "UNDO"})
+
+    filepath: StringProperty(name="File Path", subtype="FILE_PATH", options={"SKIP_SAVE"})
+    filter_glob: StringProperty(default="*.lab;*.TextGrid;*.txt", options={"HIDDEN"})
+    offset_s: FloatProperty(name="Audio Offset", description="Audio time minus EMA time (s): > 0 when the "
+                            "audio started first", default=0.0, unit="TIME_ABSOLUTE")
+    replace: BoolProperty(name="Replace", description="Remove the markers of earlier labels first", default=True)
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        if active_recording(context.scene) is None:
+            cls.poll_message_set("Import an EMA recording first")
+            return False
+        return True
+
+    def invoke(self, context: bpy.types.Context, _event: bpy.types.Event) -> set[str]:
+        from ..rigging.blender_labels import label_file_for
+
+        if not self.filepath:
+            found = label_file_for(active_recording(context.scene))
+            self.filepath = str(found) if found is not None else ""
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        from ..ema_bvh.errors import EmaFormatError
+        from ..rigging.blender_labels import add_labels_for_recording
+
+        try:
+            if not self.filepath:
+                raise ValueError("choose a label file (.lab, .TextGrid)")
+            markers = add_labels_for_recording(context.scene, active_recording(context.scene),
+                                               bpy.path.abspath(self.filepath), offset_s=self.offset_s,
+                                               replace=self.replace)
+        except (EmaFormatError, *_ERRORS) as exc:
+            self.report({"ERROR"}, _message(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Added {len(markers)} label markers from {Path(self.filepath).name}")
+        return {"FINISHED"}
+
+
+CLASSES = (EMA_OT_evaluate_rig, EMA_OT_export_gltf, EMA_OT_add_labels)

@@ -1,0 +1,110 @@
+"""Time headless Workbench rendering to MP4 (this CPU, software OpenGL).
+
+Run: ``python benchmarks/bench_render.py [--frames 20] [--batch-seconds 1.0]``.
+
+(a) seconds per frame at 640x360, sagittal view, for ``render_aa`` OFF, FXAA and
+8 (an MP4 of ``--frames`` frames; setup excluded), and for the two views side
+by side (FXAA, 1280x360); (b) end to end for a 3-second synthetic utterance:
+read the EST file, build the rig, render the MP4 with its sound (640x360 FXAA,
+25 fps), in this process and as a fresh ``ema-rig render`` process (bpy import
+included); (c) ``ema-rig render --jobs 1`` versus ``--jobs 2`` on a batch of 4
+utterances (320x180, OFF): one process per file either way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def per_frame(tmp: Path, frames: int) -> list[tuple[str, float]]:
+    from ema_rig.ema_bvh.synth import synthetic_recording
+    from ema_rig.rigging import render
+    from ema_rig.rigging.blender_scene import build_scene, new_scene
+    from ema_rig.rigging.cli_render import quiet_stdout
+
+    rec = synthetic_recording(duration_s=frames / 25)
+    rows = []
+    for view, aa in (("sagittal", "OFF"), ("sagittal", "FXAA"), ("sagittal", "8"), ("both", "FXAA")):
+        scene = new_scene()
+        render.set_fps(scene, 25)
+        _, rig = build_scene(rec, None, name="bench", scene=scene)
+        setup = render.setup_render(scene, rig, view=view, resolution=(640, 360), render_aa=aa)
+        with quiet_stdout(True):  # Blender's per-frame log
+            result = render.render_video(setup, tmp / f"{view}_{aa}.mp4")
+        rows.append((f"{view} {setup.size[0]}x{setup.size[1]} render_aa={aa}", result.seconds / result.frames))
+    return rows
+
+
+def _utterance(tmp: Path, name: str, seconds: float, seed: int, wav: bool) -> Path:
+    from ema_rig.ema_bvh import write_est
+    from ema_rig.ema_bvh.synth import synthetic_audio, synthetic_speaker, write_wav
+
+    rec, truth = synthetic_speaker(duration_s=seconds, seed=seed)
+    path = tmp / f"{name}.ema"
+    write_est(rec, path)
+    if wav:
+        write_wav(tmp / f"{name}.wav", synthetic_audio(truth, 16000), 16000)
+    return path
+
+
+def end_to_end(tmp: Path) -> list[tuple[str, float]]:
+    from ema_rig.rigging.cli_render import quiet_stdout
+    from ema_rig.rigging.render import render_recording
+
+    src = _utterance(tmp, "utt3s", 3.0, 0, wav=True)
+    start = time.perf_counter()
+    with quiet_stdout(True):
+        result = render_recording(src, tmp / "utt3s.mp4", resolution=(640, 360), render_aa="FXAA")
+    inproc = time.perf_counter() - start
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "ema_rig.rigging.cli", "render", str(src), "-o", str(tmp / "cli.mp4"),
+                    "-q"], check=True, stderr=subprocess.DEVNULL)
+    cli = time.perf_counter() - start
+    return [(f"3 s utterance, {result.frames} frames, in process (read+build+render)", inproc),
+            ("3 s utterance, fresh `ema-rig render` process", cli)]
+
+
+def batch(tmp: Path, seconds: float) -> list[tuple[str, float]]:
+    corpus = tmp / "corpus"
+    corpus.mkdir()
+    for k in range(4):
+        _utterance(corpus, f"u{k}", seconds, k, wav=True)
+    rows = []
+    for jobs in (1, 2):
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "ema_rig.rigging.cli", "render", str(corpus), "--out-dir",
+                        str(tmp / f"jobs{jobs}"), "--jobs", str(jobs), "--resolution", "320x180", "--aa", "OFF",
+                        "-q"], check=True, stderr=subprocess.DEVNULL)
+        rows.append((f"4 x {seconds:g} s batch, --jobs {jobs}", time.perf_counter() - start))
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=20, help="frames per render_aa setting (default 20)")
+    ap.add_argument("--batch-seconds", type=float, default=1.0, help="length of each batch utterance (s)")
+    args = ap.parse_args()
+    import bpy  # noqa: F401 - fail early without Blender
+
+    with tempfile.TemporaryDirectory(prefix="bench-render-") as d:
+        tmp = Path(d)
+        print("(a) seconds per frame (MP4, setup excluded)")
+        for label, value in per_frame(tmp, args.frames):
+            print(f"  {label:<45} {value:6.3f} s/frame")
+        print("(b) end to end (640x360 FXAA, 25 fps, with sound)")
+        for label, value in end_to_end(tmp):
+            print(f"  {label:<60} {value:6.1f} s")
+        print("(c) batch (320x180, render_aa OFF, one process per file)")
+        rows = batch(tmp, args.batch_seconds)
+        for label, value in rows:
+            print(f"  {label:<45} {value:6.1f} s")
+        print(f"  speed-up of --jobs 2 over --jobs 1: {rows[0][1] / rows[1][1]:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
