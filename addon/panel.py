@@ -152,7 +152,7 @@ class EMA_PT_rig_meshes(_RigSection, bpy.types.Panel):
 
 
 class EMA_PT_rig_options(_RigSection, bpy.types.Panel):
-    """Bind sample, chain, jaw hinge, markers, tongue curve and skin weights"""
+    """Bind sample, chain, jaw hinge, markers, tongue curve, skin weights and palate collision"""
 
     bl_idname = "EMA_PT_rig_options"
     bl_label = "Options"
@@ -164,8 +164,8 @@ class EMA_PT_rig_options(_RigSection, bpy.types.Panel):
         layout = self.layout
         layout.use_property_split = True
         rig = context.scene.ema_rig.rig
-        for name in ("bind_frame", "chain_bones", "tongue_curve", "skin_weights", "root_follows_jaw",
-                     "volume_preserve", "hinge_mode"):
+        for name in ("bind_frame", "chain_bones", "tongue_curve", "skin_weights", "collision",
+                     "root_follows_jaw", "volume_preserve", "hinge_mode"):
             layout.prop(rig, name)
         if rig.hinge_mode == "GIVEN":
             layout.prop(rig, "hinge_mm")

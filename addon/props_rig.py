@@ -172,6 +172,8 @@ class EMA_PG_rig(bpy.types.PropertyGroup):
         items=(("ARC", "Arc Length", "Weights by position along the midline (vertex groups)"),
                ("ENVELOPE", "Envelope", "Blender bone envelopes")),
     )
+    collision: BoolProperty(name="Palate Collision", default=True,
+                            description="Shrinkwraps after the armature keep the tongue outside the maxilla")
 
 
 def ensure_role_rows(rig: EMA_PG_rig) -> None:

@@ -122,6 +122,7 @@ def spec_from_props(props: EMA_PG_rig, recording_collection: bpy.types.Collectio
         "marker_radius_mm": float(props.marker_radius_mm),
         "tongue_curve": props.tongue_curve.lower(),
         "skin_weights": "arc" if props.skin_weights == "ARC" else "envelope",
+        "collision": bool(props.collision),
         "name": f"EMA {info.get('name') or recording_collection.name}",
     }
     for part in _PARTS:

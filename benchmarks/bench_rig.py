@@ -7,7 +7,8 @@ and 7k-vertex mandible and maxilla (procedural meshes at those sizes, given as
 arrays; with ``--blend``, artimate's Tongue/Mandible/Maxilla objects instead).
 Target ≤ 1 s.  (c) playback: ``frame_set`` over 2,000 frames of the full rig
 (best of 3 runs; the median time of the tongue's armature modifier beside it).
-Target ≥ 400 frames/s.
+Target ≥ 400 frames/s.  Both are measured without and with the tongue–palate
+collision Shrinkwraps (on by default).
 """
 
 from __future__ import annotations
@@ -84,38 +85,45 @@ def main() -> None:
 
     bpy.ops.wm.read_homefile(use_empty=True)
     rec = synthetic_speaker(duration_s=max(10.0, args.frames / 24 + 1))[0]
-    spec = RigSpec.from_recording(rec)
-    meshes = blend_meshes(bpy, args.blend) if args.blend else procedural_meshes(rec, spec, args.tongue, args.jaw)
     coll = add_recording(rec)
-    times = []
-    for _ in range(4):  # the first build also imports trimesh/scipy parts
-        t0 = time.perf_counter()
-        rig = build_rig(coll, spec, meshes=meshes)
-        times.append(time.perf_counter() - t0)
-    counts = {k: len(getattr(rig, k).data.vertices) for k in ("tongue", "mandible", "maxilla")}
-
     scene = bpy.context.scene
     scene.frame_end = max(scene.frame_end, args.frames)
-    best, mod_ms = np.inf, []
-    for run in range(3):
-        t0 = time.perf_counter()
-        for f in range(1, args.frames + 1):
-            scene.frame_set(f)
-            if run == 0 and f % 10 == 0:
-                dg = bpy.context.evaluated_depsgraph_get()
-                mod_ms.append(rig.tongue.evaluated_get(dg).modifiers[0].execution_time * 1000)
-        best = min(best, time.perf_counter() - t0)
-    fps = args.frames / best
+    rows = []
+    for collision in (False, True):
+        spec = RigSpec.from_recording(rec, collision=collision)
+        meshes = blend_meshes(bpy, args.blend) if args.blend else procedural_meshes(rec, spec, args.tongue, args.jaw)
+        times = []
+        for _ in range(4):  # the first build also imports trimesh/scipy parts
+            t0 = time.perf_counter()
+            rig = build_rig(coll, spec, meshes=meshes)
+            times.append(time.perf_counter() - t0)
+        counts = {k: len(getattr(rig, k).data.vertices) for k in ("tongue", "mandible", "maxilla")}
+        best, mod_ms = np.inf, []
+        for run in range(3):
+            t0 = time.perf_counter()
+            for f in range(1, args.frames + 1):
+                scene.frame_set(f)
+                if run == 0 and f % 10 == 0:
+                    dg = bpy.context.evaluated_depsgraph_get()
+                    mods = rig.tongue.evaluated_get(dg).modifiers
+                    mod_ms.append([mods[0].execution_time * 1000, sum(m.execution_time for m in mods[1:]) * 1000])
+            best = min(best, time.perf_counter() - t0)
+        rows.append((collision, times, args.frames / best, np.median(mod_ms, axis=0)))
 
     source = "model.blend" if args.blend else "procedural"
     print(f"meshes ({source}): tongue {counts['tongue']}, mandible {counts['mandible']}, "
           f"maxilla {counts['maxilla']} vertices; {len(rig.armature.data.bones)} bones, {len(rig.curves)} curves")
-    print(f"| {'measure':<38} | {'result':>12} | {'target':>8} |")
-    print(f"|{'-' * 40}|{'-' * 14}|{'-' * 10}|")
-    print(f"| {'(b) build_rig, first call (s)':<38} | {times[0]:>12.3f} | {'':>8} |")
-    print(f"| {'(b) build_rig, median of next 3 (s)':<38} | {np.median(times[1:]):>12.3f} | {'<= 1':>8} |")
-    print(f"| {f'(c) playback, {args.frames} frames (frames/s)':<38} | {fps:>12.0f} | {'>= 400':>8} |")
-    print(f"| {'  tongue armature modifier (ms/frame)':<38} | {np.median(mod_ms):>12.3f} | {'':>8} |")
+    print(f"| {'measure':<44} | {'no collision':>12} | {'collision':>12} | {'target':>8} |")
+    print(f"|{'-' * 46}|{'-' * 14}|{'-' * 14}|{'-' * 10}|")
+
+    def line(label: str, values: list[str], target: str = "") -> None:
+        print(f"| {label:<44} | {values[0]:>12} | {values[1]:>12} | {target:>8} |")
+
+    line("(b) build_rig, first call (s)", [f"{r[1][0]:.3f}" for r in rows])
+    line("(b) build_rig, median of next 3 (s)", [f"{np.median(r[1][1:]):.3f}" for r in rows], "<= 1")
+    line(f"(c) playback, {args.frames} frames (frames/s)", [f"{r[2]:.0f}" for r in rows], ">= 400")
+    line("  tongue armature modifier (ms/frame)", [f"{r[3][0]:.3f}" for r in rows])
+    line("  collision Shrinkwraps (ms/frame)", ["-", f"{rows[1][3][1]:.3f}"])
 
 
 if __name__ == "__main__":

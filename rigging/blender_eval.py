@@ -14,6 +14,12 @@ Samples: every sample up to :data:`MAX_SAMPLES` (4,000, about 4–15 s of
 stepping), above that :data:`MAX_SAMPLES` evenly spread ones (always including
 the first and last); the JSON says how many were used.  The scene frame is
 restored afterwards; nothing in the file is changed.
+
+In the same pass, every evaluated tongue vertex is checked against the maxilla
+(:class:`.blender_collision.MaxillaDepth`): the JSON's ``palate_penetration``
+gives the share of used samples with any vertex deeper than
+:data:`PENETRATION_TOLERANCE_MM` inside it and the deepest vertex (mm), and
+whether the rig's collision Shrinkwraps were on.
 """
 
 from __future__ import annotations
@@ -39,6 +45,8 @@ __all__ = ["MAX_SAMPLES", "OFFSET_PROP", "RESULT_PROP", "Tracking", "evaluate_ri
 
 #: Default ceiling on the number of samples stepped through.
 MAX_SAMPLES = 4000
+#: A tongue vertex this deep inside the maxilla (mm) counts as penetrating (below: contact, rounding).
+PENETRATION_TOLERANCE_MM = 1e-3
 #: Custom property of the rig collection holding the last evaluation's mean r.
 RESULT_PROP = "ema_eval_mean_r"
 #: Custom property of the rig collection holding the last evaluation's mean offset (mm).
@@ -58,6 +66,8 @@ class Tracking:
     valid: dict[str, np.ndarray]  # role -> (F,) bool
     n_samples: int  # samples in the recording
     name: str = ""
+    penetration_mm: np.ndarray | None = None  # (F,) deepest tongue vertex inside the maxilla, mm (None: not measured)
+    collision: bool = False  # the rig's collision Shrinkwraps were on
 
     def evaluate(self) -> dict[str, Any]:
         """The :func:`.evaluate.evaluate_tracking` result plus what was sampled."""
@@ -71,6 +81,14 @@ class Tracking:
         result["recording"] = self.name
         result["samples_used"] = len(self.samples)
         result["samples_total"] = int(self.n_samples)
+        if self.penetration_mm is not None:
+            d = self.penetration_mm
+            result["palate_penetration"] = {
+                "samples_share": float(np.mean(d > PENETRATION_TOLERANCE_MM)) if len(d) else 0.0,
+                "max_depth_mm": float(d.max(initial=0.0)),
+                "tolerance_mm": PENETRATION_TOLERANCE_MM,
+                "collision": bool(self.collision),
+            }
         return result
 
     def plot(self, path: str | os.PathLike, title: str | None = None) -> None:
@@ -121,13 +139,14 @@ def _recording_of(rig: Any) -> bpy.types.Collection:
 
 
 def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = None, jaw: bool = True,
-               scene: bpy.types.Scene | None = None) -> Tracking:
+               scene: bpy.types.Scene | None = None, penetration: bool = True) -> Tracking:
     """Step the scene through the recording and collect coil and followed-vertex trajectories (mm).
 
     ``frames``: None = every sample up to :data:`MAX_SAMPLES`, else that many
     evenly spread; an int N = at most N evenly spread samples; a sequence =
     those sample indices (0-based).  ``jaw`` adds the jaw coil vs its nearest
-    mandible vertex when the rig has a jaw.
+    mandible vertex when the rig has a jaw.  ``penetration`` also measures the
+    tongue's depth inside the maxilla at each used sample.
     """
     rig = resolve_rig(rig_or_collection)
     scene = scene or bpy.context.scene
@@ -162,6 +181,11 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
         tongue_idx = [near[r] for r in tongue_roles]
         coil_pos = np.empty((len(idx), len(order), 3))
         vert_pos = np.empty((len(idx), len(order), 3))
+        depth = None
+        if penetration and rig.maxilla is not None:
+            from .blender_collision import MaxillaDepth, find_collision
+
+            measure, depth = MaxillaDepth(rig), np.zeros(len(idx))
         for k, i in enumerate(idx):
             _goto(scene, float(all_frames[i]))
             coil_pos[k] = [ob.matrix_world.translation[:] for ob in coil_obs]
@@ -173,6 +197,8 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
             if with_jaw:
                 mj = np.array(mandible.matrix_world)
                 vert_pos[k, -1] = mj[:3, :3] @ jaw_local + mj[:3, 3]
+            if depth is not None:
+                depth[k] = measure(depsgraph).max(initial=0.0)
     finally:
         _goto(scene, old)
     coil_pos /= s
@@ -183,18 +209,20 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
         samples=idx, coil_mm={r: coil_pos[:, j] for j, r in enumerate(order)},
         vertex_mm={r: vert_pos[:, j] for j, r in enumerate(order)}, vertex_index={r: int(near[r]) for r in order},
         valid={r: np.asarray(rec.valid[idx, col[roles[r]]], dtype=bool) for r in order},
-        n_samples=len(all_frames), name=str(info.get("name", coll.name)))
+        n_samples=len(all_frames), name=str(info.get("name", coll.name)), penetration_mm=depth,
+        collision=depth is not None and bool(find_collision(rig)))
 
 
 def evaluate_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = None, jaw: bool = True,
-                 scene: bpy.types.Scene | None = None) -> dict[str, Any]:
+                 scene: bpy.types.Scene | None = None, penetration: bool = True) -> dict[str, Any]:
     """The tracking evaluation of a rig as the JSON-ready dict of :func:`.evaluate.evaluate_tracking`.
 
     Schema: ``{"mean_r", "mean_offset_mm", "coils": {role: {"vertex", "r",
     "offset_mm", "rmse_mm"}}, …}`` plus ``recording``, ``samples_used`` and
-    ``samples_total``.  See :func:`sample_rig` for ``frames`` and ``jaw``.
+    ``samples_total`` and ``palate_penetration`` (``samples_share``, ``max_depth_mm``, ``tolerance_mm``,
+    ``collision``).  See :func:`sample_rig` for ``frames``, ``jaw`` and ``penetration``.
     """
-    return sample_rig(rig_or_collection, frames=frames, jaw=jaw, scene=scene).evaluate()
+    return sample_rig(rig_or_collection, frames=frames, jaw=jaw, scene=scene, penetration=penetration).evaluate()
 
 
 def store_result(rig_or_collection: Any, result: dict[str, Any]) -> None:

@@ -39,6 +39,7 @@ import numpy as np
 from ..ema_bvh.recording import Recording
 from . import blender_parts as parts
 from .blender_coils import _remove_collection_tree, add_recording, find_coils, recording_info
+from .blender_collision import add_collision
 from .hinge import HingeFit
 from .procedural import uv_sphere
 from .rig_plan import Mesh, RigPlan, plan_rig
@@ -125,6 +126,8 @@ def build_rig(recording_collection: bpy.types.Collection | Recording, spec: RigS
     created: list[bpy.types.ID] = []
     try:
         rig, names = _build(coll, plan, float(frames[plan.bind_frame]), scene, created)
+        if spec.collision:  # a modifier and vertex groups on the new tongue: they go with it on failure
+            add_collision(rig)
     except BaseException:
         parts.remove_ids(created)
         if added is not None:

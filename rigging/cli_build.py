@@ -104,6 +104,8 @@ def _add_spec_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--marker-radius", type=float, metavar="MM", help="coil marker radius, mm (default 1.5)")
     p.add_argument("--tongue-curve", choices=("segments", "single"), help="tongue midline curve(s)")
     p.add_argument("--skin-weights", choices=("arc", "envelope"), help="tongue mesh weighting")
+    p.add_argument("--no-collision", dest="collision", action="store_false", default=None,
+                   help="let the tongue pass through the maxilla (default: a Shrinkwrap keeps it out)")
 
 
 def spec_from_args(args: argparse.Namespace, rec: Any) -> RigSpec:
@@ -131,7 +133,7 @@ def spec_from_args(args: argparse.Namespace, rec: Any) -> RigSpec:
     simple = {"bind_frame": "bind_frame", "chain_bones": "chain_bones", "hinge": "hinge_mm",
               "root_follows_jaw": "root_follows_jaw", "volume_preserve": "volume_preserve",
               "markers": "markers", "marker_radius": "marker_radius_mm", "tongue_curve": "tongue_curve",
-              "skin_weights": "skin_weights"}
+              "skin_weights": "skin_weights", "collision": "collision"}
     for flag, field in simple.items():
         value = getattr(args, flag)
         if value is not None:

@@ -21,7 +21,7 @@ __all__ = ["add_evaluate", "add_export", "format_result", "rig_from_input"]
 _SPEC_FLAGS = ("roles", "roles_file", "tongue", "maxilla", "mandible", "tongue_units", "maxilla_units",
                "mandible_units", "tongue_axes", "maxilla_axes", "mandible_axes", "bind_frame", "chain_bones",
                "hinge", "root_follows_jaw", "volume_preserve", "markers", "marker_radius", "tongue_curve",
-               "skin_weights", "layout", "units")
+               "skin_weights", "collision", "layout", "units")
 
 
 def _need_bpy(command: str) -> None:
@@ -96,6 +96,10 @@ def format_result(result: dict[str, Any]) -> list[str]:
         rmse = "-" if c["rmse_mm"] is None else f"{c['rmse_mm']:.2f}"
         lines.append(f"  {role:<14} vertex {c['vertex']:>6}  r x {_r(rx)}  y {_r(ry)}  z {_r(rz)}  "
                      f"offset {off} mm  rmse {rmse} mm")
+    pen = result.get("palate_penetration")
+    if pen:
+        lines.append(f"  tongue inside the maxilla in {pen['samples_share']:.1%} of samples, deepest "
+                     f"{pen['max_depth_mm']:.2f} mm (collision {'on' if pen['collision'] else 'off'})")
     return lines
 
 

@@ -87,12 +87,14 @@ def _save(demo: Demo) -> None:
 
 
 def _render(demo: Demo) -> None:
+    from .cli_render import quiet_stdout
     from .render import render_video, setup_render
 
     # small and FXAA keep the demo short on a CPU (about 0.2 s per frame on 2 cores); the scene's own fps
     frames = demo.scene.frame_start, demo.scene.frame_end
     setup = setup_render(demo.scene, demo.rig, view="sagittal", resolution=(480, 270), render_aa="FXAA")
-    demo.files["mp4"] = render_video(setup, demo.out_dir / "demo.mp4").path
+    with quiet_stdout(True):  # Blender logs every frame; the demo prints its own step times
+        demo.files["mp4"] = render_video(setup, demo.out_dir / "demo.mp4").path
     demo.scene.frame_start, demo.scene.frame_end = frames  # later steps see the scene's own range
 
 

@@ -78,6 +78,7 @@ class RigSpec:
     root_dorsum_share: float = 0.5  # root hooks: this share follows the dorsum coil, the rest the mandible
     tongue_curve: str = "segments"  # "segments": one curve + Spline IK chain per coil gap; "single": one curve
     skin_weights: str = "arc"  # "arc": arc_length_weights as vertex groups; "envelope": Blender envelopes
+    collision: bool = True  # a Shrinkwrap after the Armature keeps the tongue out of the maxilla
     name: str = "EMA rig"
 
     def __post_init__(self) -> None:
@@ -125,6 +126,7 @@ class RigSpec:
         self.root_follows_jaw = bool(self.root_follows_jaw)
         self.volume_preserve = bool(self.volume_preserve)
         self.markers = bool(self.markers)
+        self.collision = bool(self.collision)
         self.name = str(self.name) or "EMA rig"
 
     @classmethod

@@ -217,7 +217,10 @@ def test_synthetic_rig_tracks_coils(bpy, br, synth3, dims):
     assert rig.spec.roles == {v: k for k, v in SYN_ROLES.items()}
     assert len(rig.armature.data.bones) == rig.spec.chain_bones == 10
     assert rig.mandible.parent == rig.jaw_pivot and rig.maxilla.parent is None
-    assert [g.name for g in rig.tongue.vertex_groups] == [b.name for b in rig.armature.data.bones]
+    bones = [b.name for b in rig.armature.data.bones]
+    groups = [g.name for g in rig.tongue.vertex_groups]
+    assert groups[:len(bones)] == bones  # then the collision's own groups, which no bone uses
+    assert set(groups[len(bones):]) == ({"EMA collision", "EMA collision facing"} if rig.spec.collision else set())
     assert rig.tongue.modifiers[0].type == "ARMATURE" and rig.tongue.modifiers[0].object == rig.armature
 
     track = _track(bpy, rig, coll)

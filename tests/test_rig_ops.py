@@ -126,8 +126,12 @@ def test_options_reach_the_rig(bpy, imported):
     props.hinge_mm = (0.0, 85.0, -22.0)
     props.bind_frame = 20
     props.skin_weights = "ENVELOPE"
+    assert props.collision and bpy.ops.ema.build_rig() == {"FINISHED"}  # on by default
+    assert [m.type for m in _rig(bpy).tongue.modifiers] == ["ARMATURE", "SHRINKWRAP", "SHRINKWRAP"]
+    props.collision = False
     assert bpy.ops.ema.build_rig() == {"FINISHED"}
     rig = _rig(bpy)
+    assert [m.type for m in rig.tongue.modifiers] == ["ARMATURE"] and rig.spec.collision is False
     assert len(rig.curves) == 1 and not rig.markers
     assert rig.bind_frame == 20
     np.testing.assert_allclose(rig.hinge.center_mm, (0.0, 85.0, -22.0))
