@@ -16,6 +16,7 @@ from mathutils import Matrix
 
 from ..rigging.blender_coils import recording_info
 from .props import active_recording
+from .rig_spec import REGISTERED_PROP
 
 __all__ = ["CLASSES", "RMS_PROP", "incisal_point", "recording_palate"]
 
@@ -131,6 +132,7 @@ class EMA_OT_register_maxilla(bpy.types.Operator):
             carried = [ob for ob in context.selected_objects if ob.type == "MESH" and ob != maxilla]
         for ob in (maxilla, *carried):
             ob.matrix_world = motion @ ob.matrix_world
+            ob[REGISTERED_PROP] = True  # the rig uses it where it is (not moved with a tongue mesh's placement)
         maxilla[RMS_PROP] = float(reg.rms_mm)
         note = "incisor landmark" if landmarks is not None else "no landmark"
         extra = f", carried {len(carried)} object(s)" if carried else ""

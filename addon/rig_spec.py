@@ -83,6 +83,20 @@ def _mesh_fields(part: str, mesh: EMA_PG_mesh) -> dict[str, Any]:
             f"{part}_axes": mesh.axes.lower()}
 
 
+#: Custom property of a mesh object that *Register to EMA* has moved into the recording's frame.
+REGISTERED_PROP = "ema_registered"
+
+
+def _frame_fields(props: EMA_PG_rig) -> dict[str, str]:
+    """``<part>_frame = "recording"`` for scene-object jaw/maxilla meshes that were registered to the EMA."""
+    out = {}
+    for part in ("maxilla", "mandible"):
+        mesh = getattr(props, part)
+        if mesh.source == "OBJECT" and mesh.object is not None and mesh.object.get(REGISTERED_PROP):
+            out[f"{part}_frame"] = "recording"
+    return out
+
+
 def mesh_arrays_from_props(props: EMA_PG_rig, recording_collection: bpy.types.Collection,
                            ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """``{part: (vertices mm, faces)}`` of the parts picked as scene objects (``build_rig(meshes=)``)."""
@@ -127,6 +141,7 @@ def spec_from_props(props: EMA_PG_rig, recording_collection: bpy.types.Collectio
     }
     for part in _PARTS:
         fields.update(_mesh_fields(part, getattr(props, part)))
+    fields.update(_frame_fields(props))
     return RigSpec(**fields)
 
 

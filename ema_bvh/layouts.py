@@ -321,11 +321,16 @@ def _units_from_spread(positions: np.ndarray) -> str:
     """"cm" or "mm" for mngu0-style data, from the typical distance between coils.
 
     Coils on tongue, lips, jaw and head lie some 15-130 mm apart, so a median
-    pairwise distance under 20 can only be centimetres.
+    pairwise distance under 20 can only be centimetres.  A single coil (e.g. a
+    palate trace) has no distances to judge by: in the head frame no point of
+    the vocal tract is 20 cm from the origin, so a coil that ever gets 20 units
+    away is in mm, else cm.
     """
     sample = positions[:: max(1, positions.shape[0] // 200)]
     if sample.shape[1] < 2:
-        return "cm"
+        reach = np.linalg.norm(sample, axis=-1)
+        reach = reach[np.isfinite(reach)]
+        return "mm" if reach.size and float(reach.max()) >= 20.0 else "cm"
     diffs = sample[:, :, None, :] - sample[:, None, :, :]
     dist = np.linalg.norm(diffs, axis=-1)
     iu = np.triu_indices(sample.shape[1], k=1)

@@ -141,7 +141,7 @@ def _shrinkwrap(rig, name: str, group: str, idx: np.ndarray, offset_m: float) ->
 
 
 def add_collision(rig, *, offset_mm: float = 0.25, method: str = "project", reach_mm: float = 15.0,
-                  limit_mm: float = 10.0, rest_overlap_mm: float = REST_OVERLAP_MM) -> list[bpy.types.Modifier]:
+                  limit_mm: float = 20.0, rest_overlap_mm: float = REST_OVERLAP_MM) -> list[bpy.types.Modifier]:
     """Append the Shrinkwrap(s) that keep the tongue ``offset_mm`` outside the maxilla, after the Armature.
 
     Vertex groups: ``EMA collision`` = tongue vertices within ``reach_mm`` of

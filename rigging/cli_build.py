@@ -91,6 +91,11 @@ def _add_spec_flags(p: argparse.ArgumentParser) -> None:
                        help="m, cm, mm or mm per unit (default: from the mesh size)")
         p.add_argument(f"--{part}-axes", type=parse_axes, metavar="A",
                        help="canonical, artisynth, artimate or 9 numbers (default: canonical)")
+        if part != "tongue":
+            p.add_argument(f"--{part}-frame", choices=("tongue", "recording"),
+                           help=f"'recording': the {part} is registered into the recording's frame (ema-rig "
+                                "mesh register-maxilla) and used as it is; 'tongue' (default): it shares the "
+                                "tongue mesh's model frame and moves with the tongue's placement")
     p.add_argument("--bind-frame", type=int, metavar="N",
                    help="recording sample (0-based) to bind the rig at (default: nearest the median shape)")
     p.add_argument("--chain-bones", type=int, metavar="N", help="bones in the tongue chain (default 10)")
@@ -126,8 +131,8 @@ def spec_from_args(args: argparse.Namespace, rec: Any) -> RigSpec:
             if not Path(mesh).is_file():
                 raise ValueError(f"{mesh}: no such {part} mesh file")
             fields[f"{part}_mesh"] = os.path.abspath(mesh)
-        for key in ("units", "axes"):
-            value = getattr(args, f"{part}_{key}")
+        for key in ("units", "axes", "frame"):
+            value = getattr(args, f"{part}_{key}", None)
             if value is not None:
                 fields[f"{part}_{key}"] = value
     simple = {"bind_frame": "bind_frame", "chain_bones": "chain_bones", "hinge": "hinge_mm",

@@ -19,7 +19,8 @@ __all__ = ["add_evaluate", "add_export", "format_result", "rig_from_input"]
 
 #: ``build`` flags that describe the rig; meaningless for a .blend that already holds one.
 _SPEC_FLAGS = ("roles", "roles_file", "tongue", "maxilla", "mandible", "tongue_units", "maxilla_units",
-               "mandible_units", "tongue_axes", "maxilla_axes", "mandible_axes", "bind_frame", "chain_bones",
+               "mandible_units", "tongue_axes", "maxilla_axes", "mandible_axes",
+               "maxilla_frame", "mandible_frame", "bind_frame", "chain_bones",
                "hinge", "root_follows_jaw", "volume_preserve", "markers", "marker_radius", "tongue_curve",
                "skin_weights", "collision", "layout", "units")
 

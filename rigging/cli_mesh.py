@@ -8,12 +8,16 @@ turned into one-line messages by the ``ema-rig`` main.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 __all__ = ["add_mesh"]
+
+#: A registration that turns the maxilla more than this (degrees) is reported as suspect.
+LARGE_TURN_DEG = 30.0
 
 
 def _print_report(report: dict[str, Any]) -> None:
@@ -111,6 +115,11 @@ def _register_maxilla(args: argparse.Namespace) -> int:
                    "inlier_fraction": reg.inlier_fraction})
     for row in reg.matrix:
         print("matrix: " + " ".join(f"{x:.6f}" for x in row))
+    if reg.rotation_deg > LARGE_TURN_DEG:
+        print(f"ema-rig: warning: the fit turned the maxilla by {reg.rotation_deg:.0f}°; if its axes were "
+              "already right (--axes), the contour may not cover enough of the palate to fix the pose (a "
+              "tongue hull from a short recording lies below the palate): check it, or use a palate trace",
+              file=sys.stderr)
     return 0
 
 

@@ -163,8 +163,9 @@ def procedural_maxilla(incisor_mm: np.ndarray, palate_mm: np.ndarray | None = No
 
     ``incisor_mm``: the upper incisor (e.g. the ``upper_incisor`` coil or the
     head-frame origin of mngu0-like data); ``palate_mm (M, 3)``: an optional
-    midsagittal palate contour, front to back (e.g. a palate trace), else a
-    vault ``palate_height_mm`` above the incisor.  The two parts are each
+    midsagittal palate contour, front to back (e.g. a palate trace), which the
+    vault's oral (lower) surface follows, else a vault ``palate_height_mm``
+    above the incisor.  The two parts are each
     watertight; they overlap along the alveolar ridge.
     """
     i = np.asarray(incisor_mm, dtype=float).reshape(3)
@@ -194,8 +195,11 @@ def procedural_maxilla(incisor_mm: np.ndarray, palate_mm: np.ndarray | None = No
     top[..., 1] = ys[:, None]
     bump = np.clip(1.0 - u**2, 0.0, 1.0) ** 0.7
     top[..., 2] = crest_z + (np.maximum(vault_z, crest_z + 1.0) - crest_z)[:, None] * bump[None]
+    thick = 2.5 * bump + 0.5  # mm: 3 at the midline, 0.5 at the alveolar crest
+    if palate_mm is not None:  # a traced contour is the oral surface: the bone lies above it
+        top[..., 2] += thick[None]
     bottom = top[:, ::-1].copy()
-    bottom[..., 2] -= 2.5 * bump[None, ::-1] + 0.5
+    bottom[..., 2] -= thick[None, ::-1]
     rings = np.concatenate([top, bottom[:, 1:-1]], axis=1)
     front = rings[0].mean(axis=0) - np.array([0.0, 3.0, 0.0])
     back = rings[-1].mean(axis=0) + np.array([0.0, 3.0, 0.0])

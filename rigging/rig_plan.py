@@ -193,8 +193,10 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
     and canonical axes, used instead of ``spec``'s file or the procedural mesh
     (a tongue given this way is still subdivided and placed under the coils).
     User jaw and maxilla meshes are taken to share the user tongue's model frame
-    and get the tongue's rigid placement; with a procedural tongue they are
-    used as they are (already in the recording's head frame).
+    and get the tongue's rigid placement (``spec.maxilla_frame`` /
+    ``mandible_frame`` ``"tongue"``, e.g. the parts of one anatomical model);
+    with ``"recording"`` (meshes registered into the EMA space) or a procedural
+    tongue they are used as they are (already in the recording's head frame).
     Raises ValueError (EmaFormatError for mesh files) on bad input.
     """
     meshes = dict(meshes or {})
@@ -257,13 +259,13 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
     if "mandible" in meshes or spec.mandible_mesh:
         mv, mf = meshes["mandible"] if "mandible" in meshes else _load(spec.mandible_mesh, spec.mandible_units,
                                                                       spec.mandible_axes)
-        mv = _rigid(placement, mv)
+        mv = _rigid(placement if spec.mandible_frame == "tongue" else None, mv)
     else:
         mv, mf = procedural_mandible(hinge.center_mm, lower)
     if "maxilla" in meshes or spec.maxilla_mesh:
         xv, xf = meshes["maxilla"] if "maxilla" in meshes else _load(spec.maxilla_mesh, spec.maxilla_units,
                                                                     spec.maxilla_axes)
-        xv = _rigid(placement, xv)
+        xv = _rigid(placement if spec.maxilla_frame == "tongue" else None, xv)
     else:
         xv, xf = procedural_maxilla(upper)
     return RigPlan(spec, roles, frame, bind, q, curves, joints, tv, tf, weights, envelope, mv, mf, xv, xf,

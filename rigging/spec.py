@@ -63,9 +63,11 @@ class RigSpec:
     maxilla_mesh: str | None = None  # None: procedural
     maxilla_units: Units = None
     maxilla_axes: Axes = None
+    maxilla_frame: str = "tongue"  # "tongue": shares the user tongue's model frame; "recording": already registered
     mandible_mesh: str | None = None  # None: procedural
     mandible_units: Units = None
     mandible_axes: Axes = None
+    mandible_frame: str = "tongue"  # as maxilla_frame (a registered mandible sits at the bind pose)
     bind_frame: int | None = None  # None: the frame nearest the median tongue configuration
     chain_bones: int = 10
     root_follows_jaw: bool = True
@@ -127,6 +129,9 @@ class RigSpec:
         self.volume_preserve = bool(self.volume_preserve)
         self.markers = bool(self.markers)
         self.collision = bool(self.collision)
+        for f in ("maxilla_frame", "mandible_frame"):
+            if getattr(self, f) not in ("tongue", "recording"):
+                raise ValueError(f"{f} must be 'tongue' or 'recording', got {getattr(self, f)!r}")
         self.name = str(self.name) or "EMA rig"
 
     @classmethod

@@ -105,6 +105,17 @@ def test_register_maxilla_undoes_a_known_displacement(bpy, imported, synth, deg,
     np.testing.assert_allclose(_world_mm(tongue), v[:50] - [0, 0, 10], atol=2.0)  # carried along
     np.testing.assert_allclose(_world_mm(other), v[:50], atol=1e-4)  # not selected: left alone
     assert 0.0 <= maxilla[RMS_PROP] < 1.0
+    # picked as the rig's maxilla, the registered object is used where it is (not moved with a tongue mesh)
+    assert maxilla.get("ema_registered") and tongue.get("ema_registered") and not other.get("ema_registered")
+    import sys
+
+    spec_from_props = sys.modules["bl_ext.user_default.ema_rig.addon.rig_spec"].spec_from_props
+    rig_props = imported.rig
+    rig_props.maxilla.source, rig_props.maxilla.object = "OBJECT", maxilla
+    spec = spec_from_props(rig_props, imported.recording)
+    assert spec.maxilla_frame == "recording" and spec.mandible_frame == "tongue"
+    rig_props.maxilla.object = other
+    assert spec_from_props(rig_props, imported.recording).maxilla_frame == "tongue"
 
 
 def test_register_without_landmark_puts_the_palate_on_the_contour(bpy, imported, synth):

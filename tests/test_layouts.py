@@ -194,6 +194,15 @@ def test_recording_columns_and_binary_round_trip(tmp_path):
     assert est_to_recording(t).meta["units"] == "cm"
 
 
+def test_single_coil_binary_reads_back_in_mm(tmp_path):
+    """A one-coil file (a palate trace) has no coil distances: a coil that gets 20 units from the origin is in mm."""
+    rec = recording(orient=False).select(["coil_0"])
+    write_est(rec, tmp_path / "trace.ema")  # binary: no units in the header, as speech_tools writes it
+    back = read_est(tmp_path / "trace.ema")
+    assert back.meta["units"] == "mm" and back.meta["units_from"] == "data range"
+    np.testing.assert_allclose(back.positions[rec.valid], rec.positions[rec.valid], rtol=1e-6)
+
+
 def test_ascii_from_recording_carries_units(tmp_path):
     rec = recording(orient=False)
     out = tmp_path / "rec.txt"

@@ -119,6 +119,14 @@ def test_user_meshes_share_the_tongue_placement(rec, shared_data):
                      meshes={"mandible": (jaw, jaw_faces), "maxilla": (maxilla, maxilla_faces)})
     np.testing.assert_allclose(again.mandible_vertices_mm, plan.mandible_vertices_mm)
     np.testing.assert_array_equal(again.maxilla_faces, maxilla_faces)
+    # a maxilla registered into the recording's frame stays where it is; the mandible still moves
+    registered = plan_rig(rec, _spec(rec, tongue_mesh=art / "badintongue.obj", tongue_axes="artisynth",
+                                     maxilla_frame="recording"),
+                          meshes={"mandible": (jaw, jaw_faces), "maxilla": (maxilla, maxilla_faces)})
+    np.testing.assert_array_equal(registered.maxilla_vertices_mm, maxilla)
+    np.testing.assert_allclose(registered.mandible_vertices_mm, plan.mandible_vertices_mm)
+    with pytest.raises(ValueError, match="maxilla_frame"):
+        _spec(rec, maxilla_frame="scanner")
 
 
 def test_plan_imports_without_bpy():
