@@ -68,10 +68,12 @@ class _SaveFile:
         return {"RUNNING_MODAL"}
 
     def target(self, context: bpy.types.Context) -> Path:
+        """The absolute path to write, with the operator's extension."""
         path = self.filepath or _beside_blend(context, self._suffix)
         if not path:
             raise ValueError("choose a file or save the .blend first (files go next to it)")
-        return Path(bpy.path.abspath(path))
+        path, ext = Path(bpy.path.abspath(path)), Path(self._suffix).suffix
+        return path if path.suffix.lower() == ext else path.with_suffix(ext)
 
 
 class EMA_OT_evaluate_rig(_SaveFile, bpy.types.Operator):
@@ -97,8 +99,6 @@ class EMA_OT_evaluate_rig(_SaveFile, bpy.types.Operator):
 
         try:
             path = self.target(context)
-            if path.suffix.lower() != ".json":
-                path = path.with_suffix(".json")
             plot = path.with_suffix(".png") if self.plot else None
             if plot is not None:
                 try:
@@ -140,8 +140,6 @@ class EMA_OT_export_gltf(_SaveFile, bpy.types.Operator):
 
         try:
             path = self.target(context)
-            if path.suffix.lower() != ".glb":
-                path = path.with_suffix(".glb")
             recording = active_recording(context.scene)
             out = export_gltf(recording, path, frame_step=self.frame_step, markers=self.coil_markers)
             notes = export_notes(recording)

@@ -15,6 +15,7 @@ from bpy.props import BoolProperty, IntProperty
 from mathutils import Matrix
 
 from ..rigging.blender_coils import recording_info
+from ..rigging.blender_parts import mesh_triangles
 from .props import active_recording
 from .rig_spec import REGISTERED_PROP
 
@@ -101,7 +102,7 @@ class EMA_OT_register_maxilla(bpy.types.Operator):
         return True
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.registration import midsagittal_x, register_maxilla_to_palate_contour
+        from ..rigging.registration import midsagittal_x, register_maxilla_to_palate_contour, turn_warning
         from .rig_spec import object_mesh_mm
 
         scene = context.scene
@@ -138,20 +139,18 @@ class EMA_OT_register_maxilla(bpy.types.Operator):
         extra = f", carried {len(carried)} object(s)" if carried else ""
         self.report({"INFO"}, f"Registered {maxilla.name}: rms {reg.rms_mm:.2f} mm, "
                               f"{100 * reg.inlier_fraction:.0f} % inliers ({note}){extra}")
+        warning = turn_warning(reg)
+        if warning:
+            self.report({"WARNING"}, warning[0].upper() + warning[1:])
         return {"FINISHED"}
 
 
 def _local_mesh(ob: bpy.types.Object) -> tuple[np.ndarray, np.ndarray]:
     """``(vertices (V, 3) in object space, triangles (T, 3))`` of ``ob``'s own mesh (modifiers not applied)."""
-    mesh = ob.data
-    mesh.calc_loop_triangles()
-    co = np.empty(3 * len(mesh.vertices), np.float64)
-    mesh.vertices.foreach_get("co", co)
-    tris = np.empty(3 * len(mesh.loop_triangles), np.int32)
-    mesh.loop_triangles.foreach_get("vertices", tris)
+    co, tris = mesh_triangles(ob.data)
     if not len(tris):
         raise ValueError(f"mesh object {ob.name!r} has no faces")
-    return co.reshape(-1, 3), tris.reshape(-1, 3).astype(np.int64)
+    return co, tris
 
 
 class EMA_OT_prepare_mesh(bpy.types.Operator):

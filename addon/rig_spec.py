@@ -15,6 +15,7 @@ import bpy
 import numpy as np
 
 from ..rigging.blender_coils import recording_info
+from ..rigging.blender_parts import mesh_triangles
 from ..rigging.roles import default_references, default_roles
 from ..rigging.spec import RigSpec
 from .props_rig import EMA_PG_mesh, EMA_PG_rig, set_roles, table_roles
@@ -57,20 +58,14 @@ def object_mesh_mm(ob: bpy.types.Object, *, scale_m_per_mm: float = 0.001,
         raise ValueError(f"expected a mesh object, got {getattr(ob, 'name', ob)!r}")
     depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
     evaluated = ob.evaluated_get(depsgraph)
-    mesh = evaluated.to_mesh()
     try:
-        mesh.calc_loop_triangles()
-        co = np.empty(3 * len(mesh.vertices), np.float64)
-        mesh.vertices.foreach_get("co", co)
-        tris = np.empty(3 * len(mesh.loop_triangles), np.int32)
-        mesh.loop_triangles.foreach_get("vertices", tris)
+        co, tris = mesh_triangles(evaluated.to_mesh())
         matrix = np.array(evaluated.matrix_world, dtype=np.float64)
     finally:
         evaluated.to_mesh_clear()
     if not len(tris):
         raise ValueError(f"mesh object {ob.name!r} has no faces")
-    world = co.reshape(-1, 3) @ matrix[:3, :3].T + matrix[:3, 3]
-    return world / float(scale_m_per_mm), tris.reshape(-1, 3).astype(np.int64)
+    return (co @ matrix[:3, :3].T + matrix[:3, 3]) / float(scale_m_per_mm), tris
 
 
 def _mesh_fields(part: str, mesh: EMA_PG_mesh) -> dict[str, Any]:

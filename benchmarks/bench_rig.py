@@ -44,28 +44,11 @@ def procedural_meshes(rec, spec, n_tongue: int, n_jaw: int) -> dict[str, tuple[n
 
 
 def blend_meshes(bpy, path: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """artimate's Tongue/Mandible/Maxilla (quads triangulated; cm, +x front) in canonical mm."""
-    from ema_rig.rigging.meshes import axes_matrix, transform_mesh
+    """artimate's Tongue/Mandible/Maxilla (cm, +x front) as {part: (vertices mm, triangles)}, canonical axes."""
+    from ema_rig.rigging.blender_parts import blend_file_meshes
 
-    with bpy.data.libraries.load(path) as (_src, dst):
-        dst.objects = ["Tongue", "Mandible", "Maxilla"]
-    out = {}
-    for part, ob in zip(("tongue", "mandible", "maxilla"), dst.objects, strict=True):
-        me = ob.data
-        co = np.empty(len(me.vertices) * 3, np.float32)
-        me.vertices.foreach_get("co", co)
-        mw = np.array(ob.matrix_world)
-        v = co.reshape(-1, 3) @ mw[:3, :3].T + mw[:3, 3]
-        loops = np.empty(len(me.loops), np.int32)
-        me.loops.foreach_get("vertex_index", loops)
-        start, total = np.empty(len(me.polygons), np.int32), np.empty(len(me.polygons), np.int32)
-        me.polygons.foreach_get("loop_start", start)
-        me.polygons.foreach_get("loop_total", total)
-        tris = [np.column_stack([loops[start[total > k]], loops[start[total > k] + k - 1],
-                                 loops[start[total > k] + k]]) for k in range(2, int(total.max()))]
-        out[part] = transform_mesh(v, np.vstack(tris), 10.0, axes_matrix("artimate"))
-        bpy.data.objects.remove(ob)
-    return out
+    got = blend_file_meshes(path, ["Tongue", "Mandible", "Maxilla"], scale_mm=10.0, axes="artimate")
+    return {name.lower(): mesh for name, mesh in got.items()}
 
 
 def main() -> None:

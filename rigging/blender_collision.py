@@ -37,6 +37,7 @@ from collections.abc import Sequence
 import bpy
 import numpy as np
 
+from .blender_parts import mesh_triangles
 from .collision import MeshDistance, PenetrationTracker, penetration_summary
 
 __all__ = ["COLLISION_GROUP", "COLLISION_MODIFIER", "COLLISION_PROJECT_GROUP", "COLLISION_PROJECT_MODIFIER",
@@ -55,13 +56,7 @@ REST_OVERLAP_MM = 4.0
 
 def _mesh_arrays(ob: bpy.types.Object) -> tuple[np.ndarray, np.ndarray]:
     """Local vertex coordinates and triangles of a mesh object's own (unevaluated) data."""
-    me = ob.data
-    co = np.empty(len(me.vertices) * 3, np.float32)
-    me.vertices.foreach_get("co", co)
-    me.calc_loop_triangles()
-    tri = np.empty(len(me.loop_triangles) * 3, np.int32)
-    me.loop_triangles.foreach_get("vertices", tri)
-    return co.reshape(-1, 3).astype(np.float64), tri.reshape(-1, 3).astype(np.int64)
+    return mesh_triangles(ob.data)
 
 
 def _rest_normals(ob: bpy.types.Object) -> np.ndarray:

@@ -17,6 +17,8 @@ from mathutils import Matrix
 __all__ = [
     "CURVE_RESOLUTION",
     "add_hooks",
+    "blend_file_meshes",
+    "mesh_triangles",
     "new_chain",
     "new_curve",
     "new_empty",
@@ -31,6 +33,61 @@ __all__ = [
 CURVE_RESOLUTION = 32
 #: Vertex-group weights are rounded to this many decimals and written one ``vg.add`` per distinct value.
 WEIGHT_DECIMALS = 3
+
+
+def mesh_triangles(mesh: bpy.types.Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices (V, 3) float64 in the mesh's own space, triangles (T, 3) int64)`` of a mesh data-block.
+
+    Polygons are split as Blender splits them (``loop_triangles``); bulk reads only.
+    """
+    mesh.calc_loop_triangles()
+    co = np.empty(3 * len(mesh.vertices), np.float32)
+    mesh.vertices.foreach_get("co", co)
+    tris = np.empty(3 * len(mesh.loop_triangles), np.int32)
+    mesh.loop_triangles.foreach_get("vertices", tris)
+    return co.reshape(-1, 3).astype(np.float64), tris.reshape(-1, 3).astype(np.int64)
+
+
+def _file_world(ob: bpy.types.Object) -> np.ndarray:
+    """World matrix of an object appended from a file (not evaluated: from its own and its parents' transforms)."""
+    m = np.array(ob.matrix_basis, dtype=np.float64)
+    if ob.parent is not None:
+        m = _file_world(ob.parent) @ np.array(ob.matrix_parent_inverse, dtype=np.float64) @ m
+    return m
+
+
+def blend_file_meshes(path: str, names: Sequence[str], *, scale_mm: float = 1.0,
+                      axes: str | Sequence[Sequence[float]] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Mesh objects of a .blend file as ``{name: (vertices mm, triangles)}`` in canonical axes.
+
+    Vertices are in the file's world space (each object's transform and its
+    parents' applied; parent bones and constraints are not), times
+    ``scale_mm`` (mm per Blender unit of that file, e.g. 10 for artimate's cm)
+    and mapped by ``axes`` (a preset of :func:`.meshes.axes_matrix`).  Nothing
+    loaded stays in ``bpy.data``.  ValueError names a missing object.
+    """
+    from .meshes import axes_matrix, transform_mesh
+
+    with bpy.data.libraries.load(str(path)) as (src, dst):
+        missing = [n for n in names if n not in src.objects]
+        if missing:
+            raise ValueError(f"{path}: no object(s) {missing}; it has {sorted(src.objects)}")
+        dst.objects = list(names)
+    out = {}
+    try:
+        for name, ob in zip(names, dst.objects, strict=True):
+            if ob.type != "MESH":
+                raise ValueError(f"{path}: object {name!r} is a {ob.type}, not a mesh")
+            v, f = mesh_triangles(ob.data)
+            m = _file_world(ob)
+            out[name] = transform_mesh(v @ m[:3, :3].T + m[:3, 3], f, scale_mm, axes_matrix(axes))
+    finally:
+        for ob in dst.objects:
+            data = ob.data
+            bpy.data.objects.remove(ob)
+            if data is not None and data.users == 0 and isinstance(data, bpy.types.Mesh):
+                bpy.data.meshes.remove(data)
+    return out
 
 
 def remove_ids(created: Sequence[bpy.types.ID]) -> None:

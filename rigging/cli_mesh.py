@@ -16,9 +16,6 @@ import numpy as np
 
 __all__ = ["add_mesh"]
 
-#: A registration that turns the maxilla more than this (degrees) is reported as suspect.
-LARGE_TURN_DEG = 30.0
-
 
 def _print_report(report: dict[str, Any]) -> None:
     for key, value in report.items():
@@ -96,7 +93,7 @@ def _register_maxilla(args: argparse.Namespace) -> int:
     from .mesh_prep import save_mesh
     from .meshes import load_mesh
     from .palate import load_contour
-    from .registration import apply_matrix, register_maxilla_to_palate_contour
+    from .registration import apply_matrix, register_maxilla_to_palate_contour, turn_warning
 
     v, f = load_mesh(args.maxilla, units=_units(args.units), axes=args.axes)
     contour = load_contour(args.contour)
@@ -115,11 +112,9 @@ def _register_maxilla(args: argparse.Namespace) -> int:
                    "inlier_fraction": reg.inlier_fraction})
     for row in reg.matrix:
         print("matrix: " + " ".join(f"{x:.6f}" for x in row))
-    if reg.rotation_deg > LARGE_TURN_DEG:
-        print(f"ema-rig: warning: the fit turned the maxilla by {reg.rotation_deg:.0f}°; if its axes were "
-              "already right (--axes), the contour may not cover enough of the palate to fix the pose (a "
-              "tongue hull from a short recording lies below the palate): check it, or use a palate trace",
-              file=sys.stderr)
+    warning = turn_warning(reg)
+    if warning:
+        print(f"ema-rig: warning: {warning}", file=sys.stderr)
     return 0
 
 

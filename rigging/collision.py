@@ -29,6 +29,7 @@ exact.  Cost grows with the distance (use ``max_distance_mm``, and
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -135,17 +136,45 @@ def _components(n_vertices: int, faces: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass
 class _Part:
-    """One connected component: triangles, pseudo-normals, boundary flags and the sample tree."""
+    """One connected component: triangles, pseudo-normals, boundary flags; the sample tree on first use."""
 
     vertices: np.ndarray  # (V, 3) of this part only
     faces: np.ndarray  # (T, 3) into ``vertices``
     tri: np.ndarray  # (T, 3, 3)
     feature_normal: np.ndarray  # (T, 7, 3): face, edges ab bc ca, vertices a b c
     feature_open: np.ndarray  # (T, 7) bool: the feature lies on the mesh boundary
-    tree: cKDTree
-    sample_tri: np.ndarray  # (S,) triangle of each sample
+    resolution: float  # every surface point is within this of a sample
     lo: np.ndarray
     hi: np.ndarray
+
+    @functools.cached_property
+    def _samples(self) -> tuple[cKDTree, np.ndarray]:
+        """A barycentric grid per triangle fine enough that every point is within ``resolution`` of a sample.
+
+        Only the built-in exact search needs it (an external ``nearest`` does not).
+        """
+        tri, h = self.tri, self.resolution
+        longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+        steps = np.maximum(1, np.ceil(longest / (h * np.sqrt(3.0)))).astype(int)  # circumradius <= L/√3
+        pts, owner = [], []
+        for n in np.unique(steps):
+            idx = np.flatnonzero(steps == n)
+            i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+            keep = (i + j) <= n
+            u, v = i[keep] / n, j[keep] / n
+            w = np.stack([1 - u - v, u, v], axis=1)  # (G, 3)
+            pts.append(np.einsum("gk,tkd->tgd", w, tri[idx]).reshape(-1, 3))
+            owner.append(np.repeat(idx, len(w)))
+        return cKDTree(np.concatenate(pts)), np.concatenate(owner)
+
+    @property
+    def tree(self) -> cKDTree:
+        return self._samples[0]
+
+    @property
+    def sample_tri(self) -> np.ndarray:
+        """(S,) triangle of each sample."""
+        return self._samples[1]
 
 
 def _part(all_vertices: np.ndarray, all_faces: np.ndarray, h: float) -> _Part:
@@ -177,21 +206,8 @@ def _part(all_vertices: np.ndarray, all_faces: np.ndarray, h: float) -> _Part:
     t = len(faces)
     normal = np.concatenate([fn[:, None], en[inv].reshape(3, t, 3).transpose(1, 0, 2), vn[faces]], axis=1)
     opened = np.concatenate([np.zeros((t, 1), bool), open_edge, open_vertex[faces]], axis=1)
-    # samples: a barycentric grid per triangle fine enough that every point is within h of one
-    longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
-    steps = np.maximum(1, np.ceil(longest / (h * np.sqrt(3.0)))).astype(int)  # circumradius <= L/√3
-    pts, owner = [], []
-    for n in np.unique(steps):
-        idx = np.flatnonzero(steps == n)
-        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-        keep = (i + j) <= n
-        u, v = i[keep] / n, j[keep] / n
-        w = np.stack([1 - u - v, u, v], axis=1)  # (G, 3)
-        pts.append(np.einsum("gk,tkd->tgd", w, tri[idx]).reshape(-1, 3))
-        owner.append(np.repeat(idx, len(w)))
-    samples = np.concatenate(pts)
-    return _Part(vertices, faces, tri, normal, opened, cKDTree(samples), np.concatenate(owner), tri.reshape(-1, 3).min(axis=0),
-                 tri.reshape(-1, 3).max(axis=0))
+    flat = tri.reshape(-1, 3)
+    return _Part(vertices, faces, tri, normal, opened, h, flat.min(axis=0), flat.max(axis=0))
 
 
 class MeshDistance:

@@ -17,8 +17,26 @@ import numpy as np
 from .icp import Registration, register_mesh
 from .pointsets import apply_matrix, as_geometry, sample_surface
 
-__all__ = ["Registration", "apply_matrix", "lower_incisor_point", "midsagittal_x", "oral_faces", "place_mandible",
-           "register_maxilla_to_palate_contour", "register_mesh", "register_mri_palate"]
+__all__ = ["LARGE_TURN_DEG", "Registration", "apply_matrix", "lower_incisor_point", "midsagittal_x", "oral_faces",
+           "place_mandible", "register_maxilla_to_palate_contour", "register_mesh", "register_mri_palate",
+           "turn_warning"]
+
+#: A maxilla-to-contour fit that turns the mesh more than this (degrees) is reported as suspect.
+LARGE_TURN_DEG = 30.0
+
+
+def turn_warning(reg: Registration) -> str | None:
+    """Why a maxilla-to-contour registration looks wrong (a turn > :data:`LARGE_TURN_DEG`), or None.
+
+    A mesh given in the right axes should need only a small turn; a large one
+    usually means the contour does not cover enough of the palate to fix the
+    pose (a tongue hull from a short recording lies below the palate).
+    """
+    if reg.rotation_deg <= LARGE_TURN_DEG:
+        return None
+    return (f"the fit turned the maxilla by {reg.rotation_deg:.0f}°; if its axes were already right, the contour "
+            "may not cover enough of the palate to fix the pose (a tongue hull from a short recording lies below "
+            "the palate): check it, or use a palate trace")
 
 
 def oral_faces(vertices: np.ndarray, faces: np.ndarray, min_down: float = 0.2) -> np.ndarray:

@@ -9,6 +9,8 @@
 * ``extension_zip`` / ``installed_extension`` (session): the extension zip built
   once, installed and enabled in that temporary user directory (module
   :data:`EXTENSION_MODULE`); shared by every test that runs the add-on as users get it.
+* ``draw_panel``: ``draw_panel(panel_class) -> [(method, args, kwargs), …]``, what a
+  panel's ``draw`` asks of its layout (panels cannot draw headless).
 """
 
 from __future__ import annotations
@@ -76,3 +78,33 @@ def installed_extension(extension_zip):
     assert result == {"FINISHED"}
     yield sys.modules[EXTENSION_MODULE]
     addon_utils.disable(EXTENSION_MODULE, default_set=True)
+
+
+class _RecordingLayout:
+    """Stand-in for UILayout: every call is logged and returns the layout (rows, columns, boxes …)."""
+
+    def __init__(self, log: list):
+        object.__setattr__(self, "log", log)
+
+    def __getattr__(self, name):
+        def call(*args, **kwargs):
+            self.log.append((name, args, kwargs))
+            return self
+
+        return call
+
+    def __setattr__(self, name, value):  # scale_y, use_property_split …: ignored
+        pass
+
+
+@pytest.fixture
+def draw_panel(bpy):
+    """``draw_panel(panel_class)``: the ``(method, args, kwargs)`` calls its ``draw`` makes on the layout."""
+    from types import SimpleNamespace
+
+    def draw(panel) -> list:
+        log: list = []
+        panel.draw(SimpleNamespace(layout=_RecordingLayout(log)), bpy.context)
+        return log
+
+    return draw

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -141,28 +140,11 @@ def test_real_mocha_rig(bpy, shared_data):
 
 
 # ----------------------------------------------------------------------------- operator and panel
-class _Layout:
-    def __init__(self, log: list):
-        self.log = log
-
-    def __getattr__(self, name):
-        def call(*args, **kwargs):
-            self.log.append((name, args, kwargs))
-            return self
-
-        return call
-
-    def __setattr__(self, name, value):
-        if name == "log":
-            object.__setattr__(self, name, value)
-
-
-def test_evaluate_operator_and_panel(bpy, installed_extension, est_file, tmp_path):
+def test_evaluate_operator_and_panel(bpy, installed_extension, est_file, tmp_path, draw_panel):
     assert bpy.ops.ema.import_recording(filepath=str(est_file)) == {"FINISHED"}
     panel = bpy.types.EMA_PT_evaluate
     assert panel.bl_order == 20 and panel.bl_category == "EMA"
-    log: list = []
-    panel.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
+    log = draw_panel(panel)
     assert any("Build a rig" in str(kw.get("text")) for _, _, kw in log)
     assert not bpy.ops.ema.evaluate_rig.poll()
     assert bpy.ops.ema.build_rig() == {"FINISHED"}
@@ -174,9 +156,7 @@ def test_evaluate_operator_and_panel(bpy, installed_extension, est_file, tmp_pat
     rig = sys.modules["bl_ext.user_default.ema_rig.rigging.blender_rig"].find_rig(
         bpy.context.scene.ema_rig.recording)
     assert rig.collection["ema_eval_mean_r"] == pytest.approx(result["mean_r"])
-    log.clear()
-    panel.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
-    texts = [str(kw.get("text")) for _, _, kw in log]
+    texts = [str(kw.get("text")) for _, _, kw in draw_panel(panel)]
     assert f"Mean r {result['mean_r']:.3f}" in " ".join(texts) and "Export glTF" in texts
 
     before = rig.collection["ema_eval_mean_r"]

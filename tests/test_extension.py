@@ -182,34 +182,15 @@ def test_disable_and_enable_again(bpy, installed):
     assert "import_recording" in dir(bpy.ops.ema) and hasattr(bpy.types.Scene, "ema_rig")
 
 
-class _Layout:
-    """Stand-in for UILayout that records what a panel draws (panels cannot draw headless)."""
-
-    def __init__(self, log: list):
-        self.log = log
-
-    def __getattr__(self, name):
-        def call(*args, **kwargs):
-            self.log.append((name, args, kwargs))
-            return self
-
-        return call
-
-
-def test_recording_panel_shows_rate_duration_coils_and_gaps(bpy, installed, tmp_path):
-    from types import SimpleNamespace
-
+def test_recording_panel_shows_rate_duration_coils_and_gaps(bpy, installed, tmp_path, draw_panel):
     panel = bpy.types.EMA_PT_recording
-    log: list = []
-    panel.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
+    log = draw_panel(panel)
     assert any("No recording" in kw.get("text", "") for name, _, kw in log if name == "label")
 
     coils = sys.modules[f"{MODULE}.rigging.blender_coils"]
     coils.add_recording(_small_recording(), name="shown", roles={"T1": "tongue_tip"})
     bpy.context.scene.ema_rig.show_coils = True
-    log.clear()
-    panel.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
-    texts = [kw.get("text", "") for name, _, kw in log if name == "label"]
+    texts = [kw.get("text", "") for name, _, kw in draw_panel(panel) if name == "label"]
     assert "Rate: 200 Hz" in texts
     assert "Duration: 0.30 s (60 samples)" in texts
     assert "Coils: 3" in texts

@@ -220,3 +220,14 @@ def test_cli_register_maxilla(artisynth, shared_data, tmp_path, capsys):
     assert _rms_disp(matrix, truth, v) < 0.05
     placed, _ = load_mesh(tmp_path / "placed.ply", units="mm")
     assert len(placed) == len(v)
+
+
+def test_turn_warning_flags_large_turns():
+    from ema_rig.rigging.registration import LARGE_TURN_DEG, Registration, turn_warning
+
+    def reg(deg):
+        return Registration(_in_plane(deg, 5.0, 30.0), 0.3, 1.0, 10, 0.9)
+
+    assert turn_warning(reg(LARGE_TURN_DEG - 1)) is None
+    text = turn_warning(reg(71.0))
+    assert text is not None and "71°" in text and "palate trace" in text

@@ -16,7 +16,6 @@ from scipy.spatial import cKDTree
 from ema_rig.ema_bvh import EmaFormatError, Recording, read_recording
 from ema_rig.ema_bvh.synth import synthetic_speaker
 from ema_rig.rigging.hinge import jaw_angle, rotate_about_hinge
-from ema_rig.rigging.meshes import axes_matrix, transform_mesh
 from ema_rig.rigging.roles import ROLE_PRESETS, TONGUE_ROLES
 from ema_rig.rigging.spec import RigSpec
 from ema_rig.rigging.tongue_curve import blender_sample_count
@@ -353,27 +352,11 @@ def test_rig_on_bvh_armature_coils(bpy, br, tmp_path):
 
 # ----------------------------------------------------------------------------- real data
 def _model_blend_meshes(bpy, path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Tongue, Mandible and Maxilla of artimate's model.blend as triangles in canonical mm."""
-    with bpy.data.libraries.load(str(path)) as (_src, dst):
-        dst.objects = ["Tongue", "Mandible", "Maxilla"]
-    out = {}
-    for part, ob in zip(("tongue", "mandible", "maxilla"), dst.objects, strict=True):
-        me = ob.data
-        co = np.empty(len(me.vertices) * 3, np.float32)
-        me.vertices.foreach_get("co", co)
-        mw = np.array(ob.matrix_world)
-        v = co.reshape(-1, 3) @ mw[:3, :3].T + mw[:3, 3]
-        loops = np.empty(len(me.loops), np.int32)
-        me.loops.foreach_get("vertex_index", loops)
-        start = np.empty(len(me.polygons), np.int32)
-        total = np.empty(len(me.polygons), np.int32)
-        me.polygons.foreach_get("loop_start", start)
-        me.polygons.foreach_get("loop_total", total)
-        tris = [np.column_stack([loops[start[total > k]], loops[start[total > k] + k - 1],
-                                 loops[start[total > k] + k]]) for k in range(2, int(total.max()))]
-        out[part] = transform_mesh(v, np.vstack(tris), 10.0, axes_matrix("artimate"))  # 1 unit = 1 cm
-        bpy.data.objects.remove(ob)
-    return out
+    """Tongue, Mandible and Maxilla of artimate's model.blend as triangles in canonical mm (1 unit = 1 cm)."""
+    from ema_rig.rigging.blender_parts import blend_file_meshes
+
+    got = blend_file_meshes(path, ["Tongue", "Mandible", "Maxilla"], scale_mm=10.0, axes="artimate")
+    return {name.lower(): mesh for name, mesh in got.items()}
 
 
 REAL = {
@@ -416,3 +399,21 @@ def test_real_data_rig_tracks_coils(bpy, br, shared_data, case):
     assert err.max() < 2.0
     if rec.dimensions == 2:
         assert np.isnan(r[:, 0]).all()
+
+
+def test_blend_file_meshes_reads_world_space_and_leaves_nothing(bpy, tmp_path):
+    from ema_rig.rigging.blender_parts import blend_file_meshes, new_mesh_object
+
+    coll = bpy.context.scene.collection
+    v, f = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.0]]), np.array([[0, 1, 2], [0, 2, 3]])
+    ob = new_mesh_object("Plate", "maxilla", "x", v, f, coll, [])
+    ob.location = (0.0, 0.0, 2.0)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "model.blend"))
+    bpy.ops.wm.read_homefile(use_empty=True)
+    got = blend_file_meshes(tmp_path / "model.blend", ["Plate"], scale_mm=10.0)
+    np.testing.assert_allclose(got["Plate"][0], (v + np.array([0.0, 0.0, 2.0])) * 10.0, atol=1e-6)
+    np.testing.assert_array_equal(np.sort(got["Plate"][1], axis=1), np.sort(f, axis=1))
+    assert not bpy.data.objects and not bpy.data.meshes
+    with pytest.raises(ValueError, match=r"no object.*'Nope'"):
+        blend_file_meshes(tmp_path / "model.blend", ["Plate", "Nope"])
+    assert not bpy.data.objects and not bpy.data.meshes

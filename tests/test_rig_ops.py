@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import sys
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -45,35 +44,11 @@ def _rig(bpy):
     return _module("rigging.blender_rig").find_rig(bpy.context.scene.ema_rig.recording)
 
 
-class _Layout:
-    """Stand-in for UILayout recording what a panel draws (panels cannot draw headless)."""
-
-    def __init__(self, log: list):
-        self.log = log
-
-    def __getattr__(self, name):
-        def call(*args, **kwargs):
-            self.log.append((name, args, kwargs))
-            return self
-
-        return call
-
-    def __setattr__(self, name, value):  # scale_y, use_property_split …: ignored
-        if name == "log":
-            object.__setattr__(self, name, value)
-
-
 def _reported(excinfo) -> str:
     """The message of an operator that reported an error (not one that crashed with a traceback)."""
     text = str(excinfo.value)
     assert text.startswith("Error: ") and "Traceback" not in text, text
     return text
-
-
-def _draw(bpy, panel) -> list:
-    log: list = []
-    panel.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
-    return log
 
 
 # --------------------------------------------------------------------- registration
@@ -221,26 +196,26 @@ def test_failed_build_reports_and_leaves_the_scene(bpy, imported, tmp_path):
 
 
 # --------------------------------------------------------------------- panels
-def test_rig_panels_draw(bpy, installed_extension, est_file):
-    log = _draw(bpy, bpy.types.EMA_PT_rig)
+def test_rig_panels_draw(bpy, installed_extension, est_file, draw_panel):
+    log = draw_panel(bpy.types.EMA_PT_rig)
     assert any("Import a recording" in kw.get("text", "") for name, _, kw in log if name == "label")
     assert bpy.ops.ema.import_recording(filepath=str(est_file)) == {"FINISHED"}
-    ops = [(args[0], kw.get("text")) for name, args, kw in _draw(bpy, bpy.types.EMA_PT_rig) if name == "operator"]
+    ops = [(args[0], kw.get("text")) for name, args, kw in draw_panel(bpy.types.EMA_PT_rig) if name == "operator"]
     assert ops == [("ema.build_rig", "Build Rig")]
     assert bpy.ops.ema.build_rig() == {"FINISHED"}
-    ops = [(args[0], kw.get("text")) for name, args, kw in _draw(bpy, bpy.types.EMA_PT_rig) if name == "operator"]
+    ops = [(args[0], kw.get("text")) for name, args, kw in draw_panel(bpy.types.EMA_PT_rig) if name == "operator"]
     assert ops == [("ema.build_rig", "Rebuild Rig")]
 
-    roles = [kw.get("text") for name, args, kw in _draw(bpy, bpy.types.EMA_PT_rig_roles)
+    roles = [kw.get("text") for name, args, kw in draw_panel(bpy.types.EMA_PT_rig_roles)
              if name == "prop" and args[1] == "coil_choice"]
     assert roles[:3] == ["Tongue tip", "Tongue blade", "Tongue dorsum"] and len(roles) == 7
 
     rig = bpy.context.scene.ema_rig.rig
     rig.mandible.source = "FILE"
-    drawn = [args[1] for name, args, _ in _draw(bpy, bpy.types.EMA_PT_rig_meshes) if name == "prop"]
+    drawn = [args[1] for name, args, _ in draw_panel(bpy.types.EMA_PT_rig_meshes) if name == "prop"]
     assert drawn.count("source") == 3 and drawn.count("filepath") == 1 and "units" in drawn and "axes" in drawn
-    drawn = [args[1] for name, args, _ in _draw(bpy, bpy.types.EMA_PT_rig_options) if name == "prop"]
+    drawn = [args[1] for name, args, _ in draw_panel(bpy.types.EMA_PT_rig_options) if name == "prop"]
     assert "hinge_mm" not in drawn and "chain_bones" in drawn
     rig.hinge_mode = "GIVEN"
-    drawn = [args[1] for name, args, _ in _draw(bpy, bpy.types.EMA_PT_rig_options) if name == "prop"]
+    drawn = [args[1] for name, args, _ in draw_panel(bpy.types.EMA_PT_rig_options) if name == "prop"]
     assert "hinge_mm" in drawn
