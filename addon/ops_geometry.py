@@ -1,7 +1,7 @@
 """Geometry operators (thin glue): fit a maxilla mesh onto the EMA palate contour; clean and decimate a mesh.
 
 Both gather their inputs, call one library function (:func:`~..rigging.registration.register_maxilla_to_palate_contour`,
-:func:`~..rigging.mesh_prep.prepare_mesh`) and report; on failure they report
+:func:`~..rigging.blender_mesh_prep.prepare_mesh_in_blender`: Blender's Decimate, no pymeshlab) and report; on failure they report
 the error and return CANCELLED with the scene untouched (nothing is written
 before the library call has returned).  World space is the recording's frame
 times ``scale_m_per_mm`` (Blender metres by default).
@@ -175,7 +175,7 @@ class EMA_OT_prepare_mesh(bpy.types.Operator):
         return True
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.mesh_prep import prepare_mesh
+        from ..rigging.blender_mesh_prep import prepare_mesh_in_blender
 
         ob = context.active_object
         recording = active_recording(context.scene)
@@ -184,7 +184,7 @@ class EMA_OT_prepare_mesh(bpy.types.Operator):
         try:
             local, faces = _local_mesh(ob)
             mm = (local @ world[:3, :3].T + world[:3, 3]) / scale
-            prepared = prepare_mesh((mm, faces), int(self.target_vertices))
+            prepared = prepare_mesh_in_blender(mm, faces, int(self.target_vertices), scene=context.scene)
             back = np.linalg.inv(world)
         except (*_ERRORS, np.linalg.LinAlgError) as exc:
             return _fail(self, exc)

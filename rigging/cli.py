@@ -20,20 +20,37 @@ __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 
 
 def _extension_build(args: argparse.Namespace) -> int:
-    from .extension import build_extension
+    from .extension import PLATFORMS, build_extension
 
-    zip_path = build_extension(args.output_dir, source_dir=args.source_dir)
-    print(zip_path)
+    platforms = list(PLATFORMS) if args.split_platforms else (args.platform or None)
+    wheels = () if args.no_wheels else None
+    kwargs = {"wheels": wheels} if wheels is not None else {}
+    zips = build_extension(args.output_dir, source_dir=args.source_dir, platforms=platforms,
+                           wheel_dir=args.wheel_dir, **kwargs)
+    for zip_path in zips:
+        print(f"{zip_path}\t{zip_path.stat().st_size / 1e6:.1f} MB")
     return 0
 
 
 def _add_extension(subparsers: argparse._SubParsersAction) -> None:
+    from .extension import PLATFORMS
+
     ext = subparsers.add_parser("extension", help="package ema-rig as a Blender extension")
     actions = ext.add_subparsers(dest="action", required=True, metavar="ACTION")
-    build = actions.add_parser("build", help="build and validate the extension zip")
-    build.add_argument("-o", "--output-dir", default="dist", help="directory for the zip (default: dist)")
+    build = actions.add_parser("build", help="build and validate the extension zip(s), one per platform, "
+                                             "with the wheels Blender lacks (scipy, matplotlib, trimesh, tqdm)")
+    build.add_argument("-o", "--output-dir", default="dist", help="directory for the zips (default: dist)")
     build.add_argument("--source-dir", default=None,
                        help="package directory to build from (default: the installed ema_rig)")
+    build.add_argument("--split-platforms", action="store_true",
+                       help=f"one zip for each of {', '.join(PLATFORMS)} (default: this machine's platform only)")
+    build.add_argument("--platform", action="append", choices=list(PLATFORMS),
+                       help="build for this platform (repeatable)")
+    build.add_argument("--wheel-dir", default=None,
+                       help="wheel cache: fetched once with pip download, then reused offline "
+                            "(default: $EMA_RIG_WHEEL_DIR or ~/.cache/ema-rig/wheels)")
+    build.add_argument("--no-wheels", action="store_true",
+                       help="bundle no wheels (only for Blenders that have scipy etc. installed)")
     build.set_defaults(func=_extension_build)
 
 

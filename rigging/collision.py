@@ -1,4 +1,4 @@
-"""How deep points lie inside a triangle mesh (the maxilla), in numpy/scipy (no bpy).
+"""How deep points lie inside a triangle mesh (the maxilla), in numpy (no bpy).
 
 :class:`MeshDistance` finds, for each query point, the exact closest point on
 the mesh and tells the side by the angle-weighted pseudo-normal of the closest
@@ -33,9 +33,8 @@ import functools
 from collections.abc import Callable
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-__all__ = ["MeshDistance", "Nearest", "PenetrationTracker", "closest_points_on_triangles", "feature_of", "penetration_summary"]
+__all__ = ["MeshDistance", "Nearest", "PenetrationTracker", "closest_points_on_triangles", "face_components", "feature_of", "penetration_summary"]
 
 #: ``nearest(part_index, points (N, 3)) -> (closest (N, 3), triangle (N,) or -1)``: an outside nearest search.
 Nearest = Callable[[int, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -123,14 +122,26 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
 
 
-def _components(n_vertices: int, faces: np.ndarray) -> np.ndarray:
-    """Connected-component label of each face (faces sharing a vertex are connected)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+def face_components(n_vertices: int, faces: np.ndarray) -> np.ndarray:
+    """Connected-component label of each face (faces sharing a vertex are connected).
 
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
-    g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_vertices, n_vertices))
-    _, label = connected_components(g, directed=False)
+    Numpy label propagation (each vertex takes the smallest label among its
+    faces' vertices until nothing changes, with pointer jumping), so it runs in
+    Blender's Python, which has no scipy.
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    label = np.arange(n_vertices, dtype=np.int64)
+    if len(faces) == 0:
+        return np.zeros(0, dtype=np.int64)
+    while True:
+        face_min = label[faces].min(axis=1)
+        new = label.copy()
+        for k in range(3):
+            np.minimum.at(new, faces[:, k], face_min)
+        new = new[new]  # pointer jumping: follow labels to their roots
+        if np.array_equal(new, label):
+            break
+        label = new
     return label[faces[:, 0]]
 
 
@@ -148,7 +159,7 @@ class _Part:
     hi: np.ndarray
 
     @functools.cached_property
-    def _samples(self) -> tuple[cKDTree, np.ndarray]:
+    def _samples(self) -> tuple:
         """A barycentric grid per triangle fine enough that every point is within ``resolution`` of a sample.
 
         Only the built-in exact search needs it (an external ``nearest`` does not).
@@ -165,10 +176,12 @@ class _Part:
             w = np.stack([1 - u - v, u, v], axis=1)  # (G, 3)
             pts.append(np.einsum("gk,tkd->tgd", w, tri[idx]).reshape(-1, 3))
             owner.append(np.repeat(idx, len(w)))
+        from scipy.spatial import cKDTree
+
         return cKDTree(np.concatenate(pts)), np.concatenate(owner)
 
     @property
-    def tree(self) -> cKDTree:
+    def tree(self):  # a scipy cKDTree
         return self._samples[0]
 
     @property
@@ -227,7 +240,7 @@ class MeshDistance:
             raise ValueError("resolution_mm and max_distance_mm must be positive")
         self.resolution = float(resolution_mm)
         self.max_distance = float(max_distance_mm)
-        label = _components(len(v), f)
+        label = face_components(len(v), f)
         self.parts = [_part(v, f[label == k], self.resolution) for k in np.unique(label)]
         self.closed = [not p.feature_open.any() for p in self.parts]
 

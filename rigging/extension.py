@@ -1,41 +1,71 @@
-"""Build the Blender extension zip from the installed (or checked-out) ``ema_rig`` package.
+"""Build the Blender extension zips, one per platform, from the installed (or checked-out) ``ema_rig`` package.
 
 The package directory is the extension root (``__init__.py`` with
 ``register``/``unregister`` and ``blender_manifest.toml`` beside ``ema_bvh/``,
-``rigging/``, ``addon/``).  The build stages a copy, bundles the pure-Python
-wheels the add-on needs at run time (numpy ships with Blender; scipy is only
-imported lazily), adds them to the staged manifest, and runs Blender's own
-``blender_ext.py build`` and ``validate`` with the current Python: no Blender
-binary is needed, only the ``bpy`` module's files.
+``rigging/``, ``addon/``).  A stock Blender's Python has numpy and nothing
+else the add-on needs, so the build bundles, as Blender extensions do, the
+wheels of :data:`BUNDLED_WHEELS` (scipy for filtering, gap filling,
+resampling and registration; matplotlib and its dependencies for the
+evaluation plot; trimesh for mesh files; tqdm for batch progress), pinned to
+exact versions so that a build is reproducible.  Wheels are fetched once per
+platform with ``pip download --only-binary=:all: --platform … --python-version
+3.11`` into a wheel cache and taken from there afterwards, so a second build
+runs offline.  The staged manifest lists every wheel and the platforms, and
+Blender's own ``blender_ext.py build --split-platforms`` writes one zip per
+platform holding only that platform's wheels; each zip is then checked with
+``blender_ext.py validate``.  No Blender binary is needed, only the ``bpy``
+module's files.
 """
 
 from __future__ import annotations
 
-import base64
-import hashlib
-import importlib.metadata
-import importlib.util
 import os
+import platform
 import re
 import shutil
 import subprocess
 import sys
 import tempfile
 import tomllib
-import zipfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-__all__ = ["BUNDLED_WHEELS", "ExtensionBuildError", "blender_ext_script", "build_extension", "bundle_wheel"]
+__all__ = ["BUNDLED_WHEELS", "PLATFORMS", "ExtensionBuildError", "blender_ext_script", "build_extension",
+           "default_wheel_dir", "fetch_wheels", "host_platform"]
 
-#: Distributions shipped as wheels inside the extension (needed at run time, not part of Blender).
-BUNDLED_WHEELS: tuple[str, ...] = ("trimesh",)
+#: (distribution, version) shipped as wheels inside the extension: what the add-on imports at run time
+#: and Blender does not ship (numpy it does: 1.26 in 4.2–5.0; these versions work with it).
+BUNDLED_WHEELS: tuple[tuple[str, str], ...] = (
+    ("scipy", "1.17.1"),
+    ("matplotlib", "3.11.2"),
+    ("contourpy", "1.3.3"),
+    ("cycler", "0.12.1"),
+    ("fonttools", "4.69.1"),
+    ("kiwisolver", "1.5.1"),
+    ("packaging", "26.4"),
+    ("pillow", "13.0.0"),
+    ("pyparsing", "3.3.4"),
+    ("python-dateutil", "4.0.0"),
+    ("tzdata", "2026.6"),
+    ("trimesh", "5.2.5"),
+    ("tqdm", "4.70.2"),
+)
+
+#: Blender platform -> the wheel platform tags pip may choose for it (Blender 4.2+: Python 3.11).
+PLATFORMS: dict[str, tuple[str, ...]] = {
+    "linux-x64": ("manylinux_2_28_x86_64", "manylinux_2_27_x86_64", "manylinux_2_17_x86_64",
+                  "manylinux2014_x86_64"),
+    "windows-x64": ("win_amd64",),
+    "macos-arm64": ("macosx_11_0_arm64", "macosx_12_0_arm64", "macosx_10_9_universal2"),
+    "macos-x64": ("macosx_10_9_x86_64", "macosx_10_13_x86_64", "macosx_10_14_x86_64", "macosx_10_9_universal2"),
+}
 
 #: Never copied into the staging directory (version control, environments, caches, build output).
 _SKIP_ANYWHERE = ("__pycache__", "*.pyc", ".git", ".pytest_cache", ".ruff_cache", ".hypothesis", "*.egg-info")
 _SKIP_TOP = (".venv", "venv", "dist", "build", "out", "demo", "wheels", "*.zip")
 
 _BLENDER_EXT = Path("scripts", "addons_core", "bl_pkg", "cli", "blender_ext.py")
+_PYTHON_TAGS = ("cp311", "py3", "py311", "py2.py3")
 
 
 class ExtensionBuildError(RuntimeError):
@@ -47,12 +77,30 @@ def package_dir() -> Path:
     return Path(__file__).resolve().parents[1]
 
 
+def host_platform() -> str:
+    """This machine's Blender platform name (``linux-x64``, ``macos-arm64``, ``windows-x64`` …)."""
+    system = {"darwin": "macos"}.get(platform.system().lower(), platform.system().lower())
+    machine = {"x86_64": "x64", "amd64": "x64", "aarch64": "arm64"}.get(platform.machine().lower(),
+                                                                          platform.machine().lower())
+    return f"{system}-{machine}"
+
+
+def default_wheel_dir() -> Path:
+    """Where fetched wheels are kept between builds: ``$EMA_RIG_WHEEL_DIR``, else the user cache."""
+    if os.environ.get("EMA_RIG_WHEEL_DIR"):
+        return Path(os.environ["EMA_RIG_WHEEL_DIR"])
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "ema-rig" / "wheels"
+
+
 def blender_ext_script() -> Path:
     """Path of ``blender_ext.py`` shipped with the ``bpy`` module (or the running Blender)."""
     roots: list[Path] = []
     bpy_mod = sys.modules.get("bpy")
     if bpy_mod is not None and hasattr(bpy_mod, "utils"):
         roots.append(Path(bpy_mod.utils.system_resource("SCRIPTS")).parent)
+    import importlib.util
+
     spec = importlib.util.find_spec("bpy") if bpy_mod is None else None
     if spec is not None:
         for loc in [spec.origin, *(spec.submodule_search_locations or [])]:
@@ -70,77 +118,69 @@ def blender_ext_script() -> Path:
 
 
 # --------------------------------------------------------------------- wheels
-def _record_hash(data: bytes) -> str:
-    digest = hashlib.sha256(data).digest()
-    return "sha256=" + base64.urlsafe_b64encode(digest).rstrip(b"=").decode("ascii")
+def _norm(name: str) -> str:
+    return re.sub(r"[-_.]+", "_", name).lower()
 
 
-def _pure_wheel_tag(dist: importlib.metadata.Distribution) -> str | None:
-    """``py3-none-any`` style tag of an installed pure-Python distribution, else None."""
-    text = dist.read_text("WHEEL") or ""
-    fields = [line.split(":", 1) for line in text.splitlines() if ":" in line]
-    pure = any(k.strip() == "Root-Is-Purelib" and v.strip().lower() == "true" for k, v in fields)
-    tags = [v.strip() for k, v in fields if k.strip() == "Tag"]
-    if not pure or not tags or not all(t.endswith("-none-any") for t in tags):
-        return None
-    pythons = sorted({t.split("-")[0] for t in tags})
-    return ".".join(pythons) + "-none-any"
+def wheel_platforms(tag: str) -> set[str]:
+    """The Blender platforms a wheel platform tag serves (``manylinux_2_28_x86_64`` -> {"linux-x64"})."""
+    if tag == "any":
+        return set(PLATFORMS)
+    m = re.fullmatch(r"(manylinux\w*?|macosx_\d+_\d+|win)_(x86_64|amd64|arm64|aarch64|universal2)", tag)
+    if m is None:
+        return set()
+    system = {"win": "windows"}.get(m[1], "macos" if m[1].startswith("macosx") else "linux")
+    machines = ["x64", "arm64"] if m[2] == "universal2" else [{"x86_64": "x64", "amd64": "x64"}.get(m[2], "arm64")]
+    return {f"{system}-{machine}" for machine in machines} & set(PLATFORMS)
 
 
-def _repack_installed(dist: importlib.metadata.Distribution, dest: Path) -> Path | None:
-    """Rebuild the wheel of an installed pure-Python distribution from its RECORD (offline).
+def _wheel_fits(filename: str, name: str, version: str, platform_name: str) -> bool:
+    """Whether a wheel file is ``name==version`` for CPython 3.11 on the Blender platform ``platform_name``."""
+    parts = filename[:-4].split("-") if filename.endswith(".whl") else []
+    if len(parts) < 5 or _norm(parts[0]) != _norm(name) or parts[1] != version:
+        return False
+    pythons, abis, plats = (set(t.split(".")) for t in parts[-3:])
+    py_ok = bool(pythons & set(_PYTHON_TAGS)) or (
+        "abi3" in abis and any(re.fullmatch(r"cp3(\d+)", p) and int(p[3:]) <= 11 for p in pythons))
+    return py_ok and any(platform_name in wheel_platforms(t) for t in plats)
 
-    Returns None when the installed files no longer match their RECORD hashes or
-    the distribution is not pure, so the caller can download the wheel instead.
+
+def _cached(wheel_dir: Path, name: str, version: str, platform_name: str) -> Path | None:
+    hits = sorted(p for p in wheel_dir.glob("*.whl") if _wheel_fits(p.name, name, version, platform_name))
+    return hits[-1] if hits else None
+
+
+def fetch_wheels(platform_name: str, wheel_dir: str | os.PathLike | None = None,
+                 wheels: Iterable[tuple[str, str]] = BUNDLED_WHEELS) -> list[Path]:
+    """The wheel of every pinned distribution for ``platform_name``: from ``wheel_dir``, else pip download.
+
+    ExtensionBuildError when pip cannot get one (offline with an empty cache,
+    or no wheel of that version for the platform).
     """
-    tag = _pure_wheel_tag(dist)
-    files = list(dist.files or [])
-    info_dirs = {f.parts[0] for f in files if f.parts and f.parts[0].endswith(".dist-info")}
-    if tag is None or len(info_dirs) != 1:
-        return None
-    info = info_dirs.pop()
-    skip = {f"{info}/{n}" for n in ("RECORD", "INSTALLER", "REQUESTED", "direct_url.json")}
-    name = re.sub(r"[-_.]+", "_", dist.metadata["Name"]).lower()
-    target = dest / f"{name}-{dist.version}-{tag}.whl"
-    dest.mkdir(parents=True, exist_ok=True)
-    records = []
-    with zipfile.ZipFile(target, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for f in sorted(files, key=lambda p: p.as_posix()):
-            path = f.as_posix()
-            if f.parts[0] == ".." or "__pycache__" in f.parts or f.suffix == ".pyc" or path in skip:
-                continue
-            data = Path(f.locate()).read_bytes()
-            digest = _record_hash(data)
-            if f.hash is not None and f.hash.mode == "sha256" and digest != f"sha256={f.hash.value}":
-                zf.close()
-                target.unlink()
-                return None
-            zf.writestr(path, data)
-            records.append(f"{path},{digest},{len(data)}")
-        records.append(f"{info}/RECORD,,")
-        zf.writestr(f"{info}/RECORD", "\n".join(records) + "\n")
-    return target
-
-
-def _download(name: str, version: str, dest: Path) -> Path:
-    dest.mkdir(parents=True, exist_ok=True)
-    before = set(dest.glob("*.whl"))
-    cmd = [sys.executable, "-m", "pip", "download", f"{name}=={version}", "--no-deps",
-           "--only-binary=:all:", "--quiet", "-d", str(dest)]
-    result = subprocess.run(cmd, capture_output=True, text=True)
-    new = sorted(set(dest.glob("*.whl")) - before)
-    if result.returncode != 0 or len(new) != 1:
-        raise ExtensionBuildError(f"pip download {name}=={version} failed: {result.stderr.strip()[-400:]}")
-    return new[0]
-
-
-def bundle_wheel(name: str, dest: str | os.PathLike) -> Path:
-    """A wheel of the installed version of ``name`` in ``dest``: repacked offline, else downloaded."""
-    try:
-        dist = importlib.metadata.distribution(name)
-    except importlib.metadata.PackageNotFoundError:
-        raise ExtensionBuildError(f"{name} is not installed; it must be bundled with the extension") from None
-    return _repack_installed(dist, Path(dest)) or _download(name, dist.version, Path(dest))
+    if platform_name not in PLATFORMS:
+        raise ExtensionBuildError(f"unknown platform {platform_name!r}: choose from {', '.join(PLATFORMS)}")
+    tags = PLATFORMS[platform_name]
+    folder = Path(wheel_dir) if wheel_dir is not None else default_wheel_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    wheels = list(wheels)
+    missing = [(n, v) for n, v in wheels if _cached(folder, n, v, platform_name) is None]
+    if missing:
+        cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--only-binary=:all:", "--quiet",
+               "--python-version", "3.11", "--implementation", "cp", "--abi", "cp311", "--abi", "abi3",
+               "--abi", "none", "-d", str(folder)]
+        for tag in tags:
+            cmd += ["--platform", tag]
+        cmd += [f"{n}=={v}" for n, v in missing]
+        result = subprocess.run(cmd, capture_output=True, text=True)
+        if result.returncode != 0:
+            raise ExtensionBuildError(f"pip download for {platform_name} failed: {result.stderr.strip()[-600:]}")
+    found = []
+    for n, v in wheels:
+        hit = _cached(folder, n, v, platform_name)
+        if hit is None:
+            raise ExtensionBuildError(f"no {n}=={v} wheel for {platform_name} (CPython 3.11) in {folder}")
+        found.append(hit)
+    return found
 
 
 # --------------------------------------------------------------------- staging
@@ -157,20 +197,21 @@ def _ignore(top: Path, extra: Iterable[Path]):
     return ignore
 
 
-def _staged_manifest(text: str, wheels: list[str], path: Path) -> str:
-    """The manifest text with a top-level ``wheels = [...]`` line (before the first table)."""
+def _staged_manifest(text: str, wheels: Sequence[str], platforms: Sequence[str], path: Path) -> str:
+    """The manifest text with top-level ``wheels = [...]`` and ``platforms = [...]`` lines (before the first table)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ExtensionBuildError(f"{path}: not valid TOML: {exc}") from None
-    if "wheels" in data:
-        raise ExtensionBuildError(f"{path}: lists wheels itself; the build adds {BUNDLED_WHEELS}")
-    if not wheels:
-        return text
-    line = "wheels = [" + ", ".join(f'"./wheels/{w}"' for w in wheels) + "]\n"
+    for key in ("wheels", "platforms"):
+        if key in data:
+            raise ExtensionBuildError(f"{path}: lists {key} itself; the build adds them")
+    added = "platforms = [" + ", ".join(f'"{p}"' for p in platforms) + "]\n"
+    if wheels:
+        added += "wheels = [\n" + "".join(f'    "./wheels/{w}",\n' for w in wheels) + "]\n"
     lines = text.splitlines(keepends=True)
     at = next((i for i, s in enumerate(lines) if s.lstrip().startswith("[")), len(lines))
-    return "".join([*lines[:at], line, "\n", *lines[at:]])
+    return "".join([*lines[:at], added, "\n", *lines[at:]])
 
 
 def _run(cmd: list[str], what: str) -> str:
@@ -181,17 +222,28 @@ def _run(cmd: list[str], what: str) -> str:
     return output
 
 
+def zip_name(extension_id: str, version: str, platform_name: str) -> str:
+    """The file name Blender's split build gives a platform's zip: ``ema_rig-0.1.0-linux_x64.zip``."""
+    return f"{extension_id}-{version}-{platform_name.replace('-', '_')}.zip"
+
+
 def build_extension(
     output_dir: str | os.PathLike,
     *,
     source_dir: str | os.PathLike | None = None,
-    wheels: Iterable[str] = BUNDLED_WHEELS,
+    platforms: Sequence[str] | None = None,
+    wheels: Iterable[tuple[str, str]] = BUNDLED_WHEELS,
+    wheel_dir: str | os.PathLike | None = None,
     blender_ext: str | os.PathLike | None = None,
-) -> Path:
-    """Build and validate ``<output_dir>/ema_rig-<version>.zip``; return its path.
+) -> list[Path]:
+    """Build and validate one zip per platform in ``output_dir``; return their paths (in ``platforms`` order).
 
+    ``platforms`` defaults to this machine's (:func:`host_platform`); ``list(PLATFORMS)``
+    builds all four.  ``wheels``: the (name, version) pins to bundle (``()`` for
+    none); ``wheel_dir``: the wheel cache (:func:`default_wheel_dir`).
     ``source_dir`` defaults to the installed ``ema_rig`` package, whose
-    ``blender_manifest.toml`` is package data.  ExtensionBuildError on failure.
+    ``blender_manifest.toml`` is package data.  ExtensionBuildError on failure,
+    and then no zip of this build is left behind.
     """
     source = Path(source_dir).resolve() if source_dir is not None else package_dir()
     manifest = source / "blender_manifest.toml"
@@ -200,27 +252,40 @@ def build_extension(
             f"{manifest} not found: the manifest must be installed with the package "
             "(pyproject.toml [tool.setuptools.package-data] ema_rig = ['blender_manifest.toml'])"
         )
+    platforms = list(platforms) if platforms is not None else [host_platform()]
+    if not platforms:
+        raise ExtensionBuildError("no platform to build for")
+    unknown = [p for p in platforms if p not in PLATFORMS]
+    if unknown:
+        raise ExtensionBuildError(f"unknown platform {unknown[0]!r}: choose from {', '.join(PLATFORMS)}")
     script = Path(blender_ext) if blender_ext is not None else blender_ext_script()
     out = Path(output_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     meta = tomllib.loads(manifest.read_text(encoding="utf-8"))
-    target = out / f"{meta.get('id', 'ema_rig')}-{meta.get('version', '0')}.zip"
+    targets = [out / zip_name(meta.get("id", "ema_rig"), meta.get("version", "0"), p) for p in platforms]
+    wheels = list(wheels)
+    wheel_files = sorted({w for p in platforms for w in fetch_wheels(p, wheel_dir, wheels)}) if wheels else []
 
     with tempfile.TemporaryDirectory(prefix="ema-rig-ext-") as tmp:
         stage = Path(tmp) / "ema_rig"
         shutil.copytree(source, stage, ignore=_ignore(source, [out]))
-        wheel_files = [bundle_wheel(name, stage / "wheels").name for name in wheels]
-        text = _staged_manifest(manifest.read_text(encoding="utf-8"), wheel_files, manifest)
+        (stage / "wheels").mkdir(exist_ok=True)
+        for w in wheel_files:
+            shutil.copy2(w, stage / "wheels" / w.name)
+        text = _staged_manifest(manifest.read_text(encoding="utf-8"), [w.name for w in wheel_files],
+                                platforms, manifest)
         (stage / "blender_manifest.toml").write_text(text, encoding="utf-8")
-        if target.exists():
-            target.unlink()
-        _run([sys.executable, str(script), "build", "--source-dir", str(stage),
-              "--output-filepath", str(target)], "blender_ext.py build")
-    if not target.is_file():
-        raise ExtensionBuildError(f"blender_ext.py build reported success but wrote no {target}")
-    try:
-        _run([sys.executable, str(script), "validate", str(target)], "blender_ext.py validate")
-    except ExtensionBuildError:
-        target.unlink()
-        raise
-    return target
+        for target in targets:
+            target.unlink(missing_ok=True)
+        try:
+            _run([sys.executable, str(script), "build", "--source-dir", str(stage), "--output-dir", str(out),
+                  "--split-platforms"], "blender_ext.py build")
+            for target in targets:
+                if not target.is_file():
+                    raise ExtensionBuildError(f"blender_ext.py build reported success but wrote no {target}")
+                _run([sys.executable, str(script), "validate", str(target)], "blender_ext.py validate")
+        except ExtensionBuildError:
+            for target in targets:
+                target.unlink(missing_ok=True)
+            raise
+    return targets

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from ..ema_bvh._atomic import atomic_write
+from .collision import face_components
 from .meshes import UNIT_SCALE_MM, axes_matrix, load_mesh, transform_mesh
 
 __all__ = ["PreparedMesh", "SAVE_SUFFIXES", "clean_mesh", "decimate", "hausdorff", "prepare_mesh", "save_mesh"]
@@ -74,17 +75,6 @@ def _mesh_arrays(source: MeshInput, units: str | float | None,
     return transform_mesh(v, f, scale, axes_matrix(axes))
 
 
-def _components(faces: np.ndarray, n_vertices: int) -> np.ndarray:
-    """Connected part label of every face (faces sharing a vertex are connected)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
-    graph = coo_matrix((np.ones(len(e), dtype=np.int8), (e[:, 0], e[:, 1])), shape=(n_vertices, n_vertices))
-    _, labels = connected_components(graph, directed=False)
-    return labels[faces[:, 0]]
-
-
 def clean_mesh(vertices: np.ndarray, faces: np.ndarray, min_part_fraction: float = 0.01,
                ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Merge duplicate vertices, drop degenerate/duplicate faces, small parts and unreferenced vertices."""
@@ -98,7 +88,7 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, min_part_fraction: float
     if len(mesh.faces) == 0:
         raise ValueError("mesh has only degenerate triangles")
     f = np.asarray(mesh.faces, dtype=np.int64)
-    labels = _components(f, len(mesh.vertices))
+    labels = face_components(len(mesh.vertices), f)
     area = np.bincount(labels, weights=mesh.area_faces)
     keep_parts = area >= float(min_part_fraction) * area.max()
     present = np.unique(labels)
@@ -189,25 +179,30 @@ def prepare_mesh(path_or_mesh: MeshInput, target_vertices: int | None = None,
     """
     t0 = time.perf_counter()
     v0, f0 = _mesh_arrays(path_or_mesh, units, axes)
-    report: dict[str, Any] = {"input_vertices": len(v0), "input_faces": len(f0),
-                              "watertight_input": _watertight(v0, f0)}
     t1 = time.perf_counter()
     v, f, parts = clean_mesh(v0, f0, min_part_fraction)
-    report.update(parts)
-    report["cleaned_vertices"] = len(v)
+    parts["cleaned_vertices"] = len(v)
     t2 = time.perf_counter()
     if target_vertices is not None and len(v) > int(target_vertices):
         v, f = decimate(v, f, int(target_vertices))
-    report.update({"time_load_s": t1 - t0, "time_clean_s": t2 - t1, "time_decimate_s": time.perf_counter() - t2})
-    report.update({"target_vertices": target_vertices, "vertices": len(v), "faces": len(f),
-                   "watertight": _watertight(v, f)})
-    t_prep = time.perf_counter() - t0
-    h = hausdorff(v0, f0, v, f, hausdorff_samples)
+    times = {"time_load_s": t1 - t0, "time_clean_s": t2 - t1, "time_decimate_s": time.perf_counter() - t2,
+             "time_prepare_s": time.perf_counter() - t0}
+    report = mesh_report(v0, f0, v, f, parts, target_vertices, hausdorff(v0, f0, v, f, hausdorff_samples))
+    report.update(times, time_s=time.perf_counter() - t0)
+    return PreparedMesh(v, f, report)
+
+
+def mesh_report(v0: np.ndarray, f0: np.ndarray, v: np.ndarray, f: np.ndarray, parts: dict[str, Any],
+                target_vertices: int | None, h: dict[str, float]) -> dict[str, Any]:
+    """The preparation report (counts, watertightness, parts, Hausdorff) shared by every decimation backend."""
+    report: dict[str, Any] = {"input_vertices": len(v0), "input_faces": len(f0),
+                              "watertight_input": _watertight(v0, f0), **parts,
+                              "target_vertices": target_vertices, "vertices": len(v), "faces": len(f),
+                              "watertight": _watertight(v, f)}
     report.update({"hausdorff_max_mm": h["max_mm"], "hausdorff_mean_mm": h["mean_mm"],
                    "hausdorff_input_to_output_max_mm": h["a_to_b_max_mm"],
-                   "hausdorff_output_to_input_max_mm": h["b_to_a_max_mm"],
-                   "time_prepare_s": t_prep, "time_s": time.perf_counter() - t0})
-    return PreparedMesh(v, f, report)
+                   "hausdorff_output_to_input_max_mm": h["b_to_a_max_mm"]})
+    return report
 
 
 def save_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray, units: str | float = "mm",

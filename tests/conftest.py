@@ -63,7 +63,7 @@ def extension_zip(tmp_path_factory) -> Path:
     pytest.importorskip("bpy")  # blender_ext.py ships with the bpy module
     from ema_rig.rigging.extension import build_extension
 
-    return build_extension(tmp_path_factory.mktemp("ext"))
+    return build_extension(tmp_path_factory.mktemp("ext"))[0]  # this machine's platform
 
 
 @pytest.fixture(scope="session")

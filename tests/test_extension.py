@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import base64
-import hashlib
-import importlib.metadata
 import os
 import sys
 import tomllib
@@ -16,7 +13,14 @@ import pytest
 
 from ema_rig.ema_bvh import Recording
 from ema_rig.rigging import cli
-from ema_rig.rigging.extension import ExtensionBuildError, build_extension, bundle_wheel
+from ema_rig.rigging.extension import (
+    BUNDLED_WHEELS,
+    PLATFORMS,
+    ExtensionBuildError,
+    build_extension,
+    host_platform,
+    wheel_platforms,
+)
 
 MODULE = "bl_ext.user_default.ema_rig"
 
@@ -39,38 +43,56 @@ def _small_recording(n_frames: int = 60) -> Recording:
 
 
 # --------------------------------------------------------------------- the zip
-def test_zip_holds_the_package_and_a_wheel_not_the_tests(extension_zip):
+def _generated(manifest: dict) -> dict:
+    """What Blender's split build wrote for this zip's platform (``[build.generated]``)."""
+    return manifest["build"]["generated"]
+
+
+def test_zip_holds_the_package_and_its_wheels_not_the_tests(extension_zip):
     with zipfile.ZipFile(extension_zip) as zf:
         names = zf.namelist()
         manifest = tomllib.loads(zf.read("blender_manifest.toml").decode())
     for needed in ("__init__.py", "addon/__init__.py", "rigging/blender_coils.py", "ema_bvh/recording.py",
-                   "rigging/batch.py"):
+                   "rigging/batch.py", "LICENSE"):
         assert needed in names
     for banned in ("tests/", "benchmarks/", "fixtures/", ".ci/", "__pycache__", ".egg-info", ".git"):
         assert not any(banned in n for n in names), banned
     assert "pyproject.toml" not in names
-    version = importlib.metadata.version("trimesh")
-    assert manifest["wheels"] == [f"./wheels/trimesh-{version}-py3-none-any.whl"]
-    assert manifest["wheels"][0][2:] in names
+    generated = _generated(manifest)
+    assert generated["platforms"] == [host_platform()]
+    bundled = {w.split("/")[-1].split("-")[0].lower() for w in generated["wheels"]}
+    assert bundled == {name.replace("-", "_") for name, _ in BUNDLED_WHEELS}
+    for wheel in generated["wheels"]:
+        assert wheel[2:] in names
+        tags = wheel[:-4].split("-")[-1].split(".")
+        assert any(host_platform() in wheel_platforms(t) for t in tags), wheel
+    assert "numpy" not in bundled  # Blender ships it
     assert (manifest["id"], manifest["type"], manifest["blender_version_min"]) == ("ema_rig", "add-on", "4.2.0")
     assert not manifest["tagline"].endswith(".")
+    assert "GNU GENERAL PUBLIC LICENSE" in zipfile.ZipFile(extension_zip).read("LICENSE").decode()
 
 
-def test_bundled_wheel_is_the_installed_distribution(tmp_path):
-    wheel = bundle_wheel("trimesh", tmp_path)
-    dist = importlib.metadata.distribution("trimesh")
-    installed = Path(dist.locate_file("trimesh/__init__.py")).read_bytes()
-    with zipfile.ZipFile(wheel) as zf:
-        assert zf.read("trimesh/__init__.py") == installed
-        record = zf.read(f"trimesh-{dist.version}.dist-info/RECORD").decode().splitlines()
-        for line in record[:20]:
-            path, digest, size = line.rsplit(",", 2)
-            if digest:
-                data = zf.read(path)
-                assert int(size) == len(data)
-                expected = base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b"=").decode()
-                assert digest == f"sha256={expected}"
-        assert not any(n.endswith(".pyc") for n in zf.namelist())
+def test_wheel_platform_tags_map_to_blender_platforms():
+    assert wheel_platforms("manylinux_2_27_x86_64") == {"linux-x64"}
+    assert wheel_platforms("manylinux2014_x86_64") == {"linux-x64"}
+    assert wheel_platforms("win_amd64") == {"windows-x64"}
+    assert wheel_platforms("macosx_12_0_arm64") == {"macos-arm64"}
+    assert wheel_platforms("macosx_10_9_universal2") == {"macos-arm64", "macos-x64"}
+    assert wheel_platforms("any") == set(PLATFORMS)
+    assert wheel_platforms("musllinux_1_2_x86_64") == set()
+
+
+def test_every_platform_gets_its_own_zip_under_100_mb(tmp_path, extension_zip):
+    """Built from the same wheel cache as the session's zip (the first build fetched them)."""
+    zips = build_extension(tmp_path, platforms=list(PLATFORMS))
+    assert [z.name for z in zips] == [f"ema_rig-0.1.0-{p.replace('-', '_')}.zip" for p in PLATFORMS]
+    for platform, z in zip(PLATFORMS, zips, strict=True):
+        assert z.stat().st_size < 100e6, (z.name, z.stat().st_size)
+        with zipfile.ZipFile(z) as zf:
+            generated = _generated(tomllib.loads(zf.read("blender_manifest.toml").decode()))
+            assert generated["platforms"] == [platform]
+            scipy = [w for w in generated["wheels"] if "/scipy-" in w]
+            assert len(scipy) == 1 and scipy[0][2:] in zf.namelist()
 
 
 def test_build_errors_are_clear(tmp_path):
@@ -86,14 +108,18 @@ def test_build_errors_are_clear(tmp_path):
     (bare / "blender_manifest.toml").write_text(bad_id)
     with pytest.raises(ExtensionBuildError, match="failed"):
         build_extension(tmp_path / "out", source_dir=bare, wheels=())
+    with pytest.raises(ExtensionBuildError, match="unknown platform"):
+        build_extension(tmp_path / "out", platforms=["beos-x64"])
     assert not list((tmp_path / "out").glob("*.zip"))
 
 
 def test_cli_builds_and_reports_errors_on_one_line(tmp_path, capsys):
     pytest.importorskip("bpy")
     assert cli.main(["extension", "build", "-o", str(tmp_path / "dist")]) == 0
-    out = Path(capsys.readouterr().out.strip())
-    assert out.is_file() and out.name == "ema_rig-0.1.0.zip"
+    path, size = capsys.readouterr().out.strip().split("\t")
+    out = Path(path)
+    assert out.is_file() and out.name == f"ema_rig-0.1.0-{host_platform().replace('-', '_')}.zip"
+    assert size.endswith(" MB")
     assert cli.main(["extension", "build", "-o", str(tmp_path), "--source-dir", str(tmp_path)]) == 1
     err = capsys.readouterr().err
     assert err.startswith("ema-rig: error:") and err.count("\n") == 1
@@ -113,7 +139,8 @@ def test_installed_as_extension_with_its_wheel(bpy, installed):
     menu_modules = {f.__module__ for f in bpy.types.TOPBAR_MT_file_import._dyn_ui_initialize()}
     assert ops.__name__ in menu_modules
     site = Path(os.environ["BLENDER_USER_RESOURCES"], "extensions", ".local", "lib")
-    assert list(site.glob("python3*/site-packages/trimesh/__init__.py"))
+    for module in ("trimesh", "scipy", "matplotlib", "tqdm"):
+        assert list(site.glob(f"python3*/site-packages/{module}/__init__.py")), module
 
 
 def test_every_class_follows_the_naming_convention(bpy, installed):
