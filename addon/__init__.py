@@ -8,15 +8,17 @@ from __future__ import annotations
 
 import bpy
 
-from . import ops_eval, ops_geometry, ops_import, ops_rig, panel, props, props_rig
+from . import ops_eval, ops_geometry, ops_import, ops_render, ops_rig, panel, props, props_render, props_rig
 
 CLASSES: tuple[type, ...] = (
     *props_rig.CLASSES,
+    *props_render.CLASSES,
     *props.CLASSES,
     *ops_import.CLASSES,
     *ops_rig.CLASSES,
     *ops_eval.CLASSES,
     *ops_geometry.CLASSES,
+    *ops_render.CLASSES,
     *panel.CLASSES,
 )
 

@@ -81,7 +81,7 @@ class EMA_OT_evaluate_rig(_SaveFile, bpy.types.Operator):
 
     bl_idname = "ema.evaluate_rig"
     bl_label = "Evaluate Rig"
-    bl_options = frozenset({"REGISTER"})
+    bl_options = frozenset({"REGISTER", "UNDO"})
 
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
     plot: BoolProperty(name="Plot", description="Also write the coil vs vertex plot as PNG (needs matplotlib)",
@@ -123,7 +123,7 @@ class EMA_OT_export_gltf(_SaveFile, bpy.types.Operator):
 
     bl_idname = "ema.export_gltf"
     bl_label = "Export glTF"
-    bl_options = frozenset({"REGISTER"})
+    bl_options = frozenset({"REGISTER", "UNDO"})
 
     filter_glob: StringProperty(default="*.glb", options={"HIDDEN"})
     frame_step: IntProperty(name="Frame Step", description="Key every this many scene frames", default=1,

@@ -186,7 +186,7 @@ class EMA_FH_recording(bpy.types.FileHandler):
     bl_idname = "EMA_FH_recording"
     bl_label = "EMA recording"
     bl_import_operator = "ema.import_recording"
-    bl_file_extensions = ".ema;.pos;.amp;.tsv"
+    bl_file_extensions = ".ema;.pos;.amp;.tsv;.txt"
 
     @classmethod
     def poll_drop(cls, context: bpy.types.Context) -> bool:
@@ -205,7 +205,7 @@ class EMA_FH_bvh(bpy.types.FileHandler):
 
 
 def _menu_import(self: bpy.types.Menu, _context: bpy.types.Context) -> None:
-    self.layout.operator(EMA_OT_import_recording.bl_idname, text="EMA recording (.ema/.pos/.tsv)")
+    self.layout.operator(EMA_OT_import_recording.bl_idname, text="EMA recording (.ema/.pos/.amp/.tsv/.txt)")
     self.layout.operator(EMA_OT_import_bvh.bl_idname, text="EMA BVH (.bvh)")
 
 

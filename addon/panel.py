@@ -228,5 +228,32 @@ class EMA_PT_evaluate(_RigSection, bpy.types.Panel):
             layout.operator("ema.add_labels", text="Add Labels", icon="MARKER_HLT")
 
 
+class EMA_PT_render(_RigSection, bpy.types.Panel):
+    """Render the active recording to an MP4 video with its sound (as ema-rig render)"""
+
+    bl_idname = "EMA_PT_render"
+    bl_label = "Render"
+    bl_order = 30
+    bl_options = frozenset({"DEFAULT_CLOSED"})
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        if active_recording(context.scene) is None:
+            layout.label(text="Import a recording to render it", icon="INFO")
+            return
+        settings = context.scene.ema_rig.render
+        layout.use_property_split = True
+        layout.prop(settings, "filepath")
+        layout.prop(settings, "view")
+        layout.prop(settings, "resolution")
+        layout.prop(settings, "fps")
+        layout.prop(settings, "audio")
+        if settings.audio:
+            layout.prop(settings, "audio_path")
+            layout.prop(settings, "audio_offset_s")
+        layout.prop(settings, "caption")
+        layout.operator("ema.render_video", icon="RENDER_ANIMATION")
+
+
 CLASSES = (EMA_PT_recording, EMA_PT_rig, EMA_PT_rig_roles, EMA_PT_rig_meshes, EMA_PT_rig_options, EMA_PT_geometry,
-           EMA_PT_evaluate)
+           EMA_PT_evaluate, EMA_PT_render)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, IntProperty, PointerProperty
 
+from .props_render import EMA_PG_render
 from .props_rig import EMA_PG_rig
 
 
@@ -57,6 +58,7 @@ class EMA_PG_scene(bpy.types.PropertyGroup):
         name="Target Vertices", default=7000, min=4,
         description="Vertex count Clean and Decimate reduces the active mesh to",
     )
+    render: PointerProperty(type=EMA_PG_render, name="Render", description="Settings of the Render section")
 
 
 CLASSES = (EMA_PG_scene,)

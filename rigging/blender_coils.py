@@ -23,10 +23,10 @@ from typing import Any
 
 import bpy
 import numpy as np
-from bpy_extras import anim_utils
 
 from ..ema_bvh.recording import Recording
 from . import keys
+from .blender_anim import new_channels, object_fcurves, write_fcurve
 
 __all__ = [
     "ARROW_SIZE_MM",
@@ -44,8 +44,6 @@ ARROW_SIZE_MM = 5.0
 #: Name of the animated 0/1 custom property that says whether a sample was valid.
 VALID_PROP = "ema_valid"
 
-_JITTER = keys.KEY_TYPE["JITTER"]
-_LINEAR = keys.INTERPOLATION["LINEAR"]
 _CONSTANT = keys.INTERPOLATION["CONSTANT"]
 
 
@@ -146,59 +144,6 @@ def _new_coil_empty(coil: str, role: str, name: str, size: float) -> bpy.types.O
     return ob
 
 
-def _write_curve(
-    channelbag: Any,
-    data_path: str,
-    index: int,
-    frames: np.ndarray,
-    values: np.ndarray,
-    *,
-    interpolation: int = _LINEAR,
-    held: np.ndarray | None = None,
-    group: str = "",
-) -> None:
-    """One F-curve written in bulk: keys at ``frames`` with ``values``, held keys typed JITTER.
-
-    Enum arrays are passed as uint8, which matches Blender's internal char
-    storage and takes the raw fast path of foreach_set (any int dtype is correct).
-    """
-    fc = channelbag.fcurves.new(data_path, index=index, group_name=group)
-    points = fc.keyframe_points
-    n = len(frames)
-    points.add(n)
-    co = keys.key_coordinates(frames, values)
-    points.foreach_set("co", co)
-    # Keys are already sorted and linear, so instead of fc.update() (60% of the
-    # import time) the handles are put on the keys: nothing for Blender to recompute,
-    # and the Graph Editor frames the curve correctly.
-    points.foreach_set("handle_left", co)
-    points.foreach_set("handle_right", co)
-    points.foreach_set("interpolation", np.full(n, interpolation, dtype=np.uint8))
-    if held is not None and held.any():
-        points.foreach_set("type", np.where(held, _JITTER, 0).astype(np.uint8))
-
-
-def _link_action(ob: bpy.types.Object, action: bpy.types.Action, slot_name: str) -> Any:
-    anim = ob.animation_data_create()
-    anim.action = action
-    if not hasattr(action, "slots"):  # Blender 4.2/4.3: legacy actions own their F-curves
-        return _LegacyChannels(action)
-    slot = action.slots.new(id_type="OBJECT", name=slot_name)
-    anim.action_slot = slot
-    return anim_utils.action_ensure_channelbag_for_slot(action, slot)
-
-
-class _LegacyChannels:
-    """The channelbag interface (``fcurves.new(..., group_name=)``) on a pre-4.4 action."""
-
-    def __init__(self, action: Any) -> None:
-        self.fcurves = self
-        self._action = action
-
-    def new(self, data_path: str, index: int = 0, group_name: str = "") -> Any:
-        return self._action.fcurves.new(data_path, index=index, action_group=group_name)
-
-
 def _check_roles(roles: Mapping[str, str] | None, coils: tuple[str, ...]) -> dict[str, str]:
     roles = dict(roles or {})
     unknown = sorted(set(roles) - set(coils))
@@ -280,16 +225,16 @@ def add_recording(
             ob[VALID_PROP] = 1
             ob.location = positions[0, c]
             held = ~rec.valid[:, c]
-            bag = _link_action(ob, action, f"EMA {coil}")
+            bag = new_channels(ob, action, f"EMA {coil}")
             group = f"EMA {coil}"
             for i in range(3):
-                _write_curve(bag, "location", i, frames, positions[:, c, i], held=held, group=group)
+                write_fcurve(bag, "location", i, frames, positions[:, c, i], held=held, group=group)
             if quats is not None:
                 ob.rotation_quaternion = quats[0, c]
                 for i in range(3):  # z stays 0 for a swing away from +Z
-                    _write_curve(bag, "rotation_quaternion", i, frames, quats[:, c, i], held=held, group=group)
+                    write_fcurve(bag, "rotation_quaternion", i, frames, quats[:, c, i], held=held, group=group)
             steps = keys.change_points(rec.valid[:, c])
-            _write_curve(bag, f'["{VALID_PROP}"]', 0, frames[steps], rec.valid[steps, c].astype(np.float64),
+            write_fcurve(bag, f'["{VALID_PROP}"]', 0, frames[steps], rec.valid[steps, c].astype(np.float64),
                          interpolation=_CONSTANT, group=group)
     except BaseException:
         for block in reversed(created):
@@ -319,10 +264,7 @@ def _remove_id(block: bpy.types.ID) -> None:
 # ----------------------------------------------------------------- armatures (BVH imported by Blender)
 def _action_sample_rate(armature_ob: bpy.types.Object, scene: bpy.types.Scene) -> tuple[float, int, float]:
     """(sample rate Hz, key count, first frame) estimated from the armature's first F-curve."""
-    anim = armature_ob.animation_data
-    if anim is None or anim.action is None or anim.action_slot is None:
-        return 0.0, 0, float(scene.frame_start)
-    bag = anim_utils.action_get_channelbag_for_slot(anim.action, anim.action_slot)
+    bag = object_fcurves(armature_ob)
     if bag is None or not len(bag.fcurves):
         return 0.0, 0, float(scene.frame_start)
     fc = max(bag.fcurves, key=lambda f: len(f.keyframe_points))

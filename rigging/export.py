@@ -34,8 +34,8 @@ from typing import Any
 
 import bpy
 import numpy as np
-from bpy_extras import anim_utils
 
+from .blender_anim import new_channels, write_fcurve
 from .blender_coils import recording_info
 from .export_residual import add_residual_keys, extra_modifiers, residual_offsets, skin_weights
 from .glb import add_weights_animation
@@ -130,25 +130,10 @@ def export_frames(rig: Any, frame_step: float | None = None) -> np.ndarray:
     return out if out[-1] == last else np.append(out, last)
 
 
-def _write_fcurve(bag: Any, path: str, index: int, frames: np.ndarray, values: np.ndarray, group: str) -> None:
-    fc = bag.fcurves.new(path, index=index, group_name=group)
-    pts = fc.keyframe_points
-    pts.add(len(frames))
-    co = np.column_stack([frames, values]).astype(np.float32).ravel()
-    pts.foreach_set("co", co)
-    pts.foreach_set("handle_left", co)
-    pts.foreach_set("handle_right", co)
-    pts.foreach_set("interpolation", np.ones(len(frames), dtype=np.uint8))  # LINEAR
-
-
 def _channels(ob: bpy.types.Object, created: list) -> Any:
     action = bpy.data.actions.new(ob.name)
     created.append(action)
-    anim = ob.animation_data_create()
-    anim.action = action
-    slot = action.slots.new(id_type="OBJECT", name=ob.name)
-    anim.action_slot = slot
-    return anim_utils.action_ensure_channelbag_for_slot(action, slot)
+    return new_channels(ob, action)
 
 
 def _key_object(ob: bpy.types.Object, frames: np.ndarray, worlds: np.ndarray, created: list,
@@ -162,15 +147,15 @@ def _key_object(ob: bpy.types.Object, frames: np.ndarray, worlds: np.ndarray, cr
     bag = _channels(ob, created)
     loc = np.array([p[0][:] for p in parts])
     for i in range(3):
-        _write_fcurve(bag, "location", i, frames, loc[:, i], ob.name)
+        write_fcurve(bag, "location", i, frames, loc[:, i], group=ob.name)
     if location_only:
         return
     quat = continuous_quaternions(np.array([p[1][:] for p in parts]))
     scale = np.array([p[2][:] for p in parts])
     for i in range(4):
-        _write_fcurve(bag, "rotation_quaternion", i, frames, quat[:, i], ob.name)
+        write_fcurve(bag, "rotation_quaternion", i, frames, quat[:, i], group=ob.name)
     for i in range(3):
-        _write_fcurve(bag, "scale", i, frames, scale[:, i], ob.name)
+        write_fcurve(bag, "scale", i, frames, scale[:, i], group=ob.name)
 
 
 def _clean_copy(ob: bpy.types.Object, name: str, part: str, coll: bpy.types.Collection,
@@ -246,11 +231,11 @@ def _baked_armature(rig: Any, coll: bpy.types.Collection, frames: np.ndarray, po
         ob.pose.bones[shear].rotation_mode = ob.pose.bones[name].rotation_mode = "QUATERNION"
         base = f'pose.bones["{shear}"]'
         for k in range(3):
-            _write_fcurve(bag, f"{base}.location", k, frames, loc[:, i, k], shear)
-            _write_fcurve(bag, f"{base}.scale", k, frames, scale[:, i, k], shear)
+            write_fcurve(bag, f"{base}.location", k, frames, loc[:, i, k], group=shear)
+            write_fcurve(bag, f"{base}.scale", k, frames, scale[:, i, k], group=shear)
         for k in range(4):
-            _write_fcurve(bag, f"{base}.rotation_quaternion", k, frames, q_parent[:, i, k], shear)
-            _write_fcurve(bag, f'pose.bones["{name}"].rotation_quaternion', k, frames, q_child[:, i, k], name)
+            write_fcurve(bag, f"{base}.rotation_quaternion", k, frames, q_parent[:, i, k], group=shear)
+            write_fcurve(bag, f'pose.bones["{name}"].rotation_quaternion', k, frames, q_child[:, i, k], group=name)
     return ob
 
 

@@ -411,13 +411,15 @@ def render_recording(source: str | os.PathLike | Recording, out_path: str | os.P
                      caption: bool = False, view: str = "sagittal", fps: float = 25.0,
                      resolution: Sequence[int] = (640, 360), render_aa: str = "FXAA", frame: str = "all",
                      meshes: Mapping[str, Any] | None = None, layout: str | None = None, units: str | None = None,
-                     name: str | None = None, progress: Callable[[int, int], None] | None = None) -> RenderResult:
+                     name: str | None = None, progress: Callable[[int, int], None] | None = None,
+                     scene: bpy.types.Scene | None = None) -> RenderResult:
     """Read (or take) a recording, rig it in a new empty file and render it to ``out_path`` (MP4).
 
     ``audio``/``labels``: a file; None looks next to a recording file
     (:func:`~ema_rig.ema_bvh.labels.find_companion`); False: none.  Labels may
     also be a list of Label.  Audio sample 0 (and label time 0) sits at EMA
-    time ``audio_offset_s``.  Replaces the file open in Blender.
+    time ``audio_offset_s``.  Replaces the file open in Blender, unless ``scene``
+    (an empty scene to build in) is given: then the rest of the file is left alone.
     """
     from ..ema_bvh.audio import wav_info
     from ..ema_bvh.labels import LABEL_SUFFIXES, find_companion, read_labels
@@ -440,7 +442,7 @@ def render_recording(source: str | os.PathLike | Recording, out_path: str | os.P
     stereo = wav_info(wav).channels > 1 if wav is not None else False
     labs = list(read_labels(labels) if isinstance(labels, str | os.PathLike) else (labels or []))
     spec = spec or RigSpec.from_recording(rec, name=f"EMA {stem}")
-    scene = new_scene()
+    scene = scene if scene is not None else new_scene()
     set_fps(scene, fps)
     coll = add_recording(rec, scene=scene, name=stem)
     rig = build_rig(coll, spec, scene=scene, meshes=meshes)

@@ -14,10 +14,10 @@ import math
 
 import bpy
 import numpy as np
-from bpy_extras import anim_utils
 
 from ..ema_bvh.recording import Recording
 from . import keys
+from .blender_anim import object_fcurves
 from .blender_coils import VALID_PROP, find_coils, recording_info
 from .roles import ROLES, TONGUE_ROLES, default_references, default_roles
 from .spec import RigSpec
@@ -26,16 +26,11 @@ __all__ = ["default_spec", "recording_from_collection", "sample_frames"]
 
 
 def _fcurve_keys(ob: bpy.types.Object, data_path: str, index: int = 0) -> np.ndarray | None:
-    """Keys ``(K, 2)`` (frame, value) of one F-curve of ``ob``'s slotted action, or None."""
-    anim = ob.animation_data
-    if anim is None or anim.action is None:
+    """Keys ``(K, 2)`` (frame, value) of one F-curve of ``ob``'s action, or None."""
+    bag = object_fcurves(ob)
+    if bag is None:
         return None
-    slot = getattr(anim, "action_slot", None)
-    bag = anim_utils.action_get_channelbag_for_slot(anim.action, slot) if slot is not None else None
-    curves = bag.fcurves if bag is not None else getattr(anim.action, "fcurves", None)
-    if curves is None:
-        return None
-    fc = curves.find(data_path, index=index)
+    fc = bag.fcurves.find(data_path, index=index)
     if fc is None:
         return None
     co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)

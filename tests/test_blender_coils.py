@@ -138,7 +138,7 @@ def test_reimport_replaces_and_failure_leaves_scene_unchanged(bpy, coils, monkey
     del first
 
     calls = {"n": 0}
-    real = coils._write_curve
+    real = coils.write_fcurve
 
     def failing(*args, **kwargs):
         calls["n"] += 1
@@ -146,7 +146,7 @@ def test_reimport_replaces_and_failure_leaves_scene_unchanged(bpy, coils, monkey
             raise RuntimeError("simulated failure")
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(coils, "_write_curve", failing)
+    monkeypatch.setattr(coils, "write_fcurve", failing)
     with pytest.raises(RuntimeError, match="simulated"):
         coils.add_recording(rec, name="utt")
     assert len(bpy.data.objects) == n_objects and len(bpy.data.actions) == n_actions
