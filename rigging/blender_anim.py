@@ -48,11 +48,19 @@ class _LegacyChannels:
 
 
 def new_channels(ob: bpy.types.ID, action: bpy.types.Action, slot_name: str | None = None) -> Any:
-    """Assign ``action`` to ``ob`` and return where its F-curves go (a channelbag, or the legacy action)."""
+    """Assign ``action`` to ``ob`` and return where its F-curves go (a channelbag, or the legacy action).
+
+    4.4+: ``action`` gets a slot of its own for ``ob``, so one action can animate
+    many objects.  4.2/4.3 have no slots: an action already in use gets a new
+    action of its own for ``ob``, named after both.
+    """
     anim = ob.animation_data_create()
-    anim.action = action
     if not has_slotted_actions():
+        if action.users or len(action.fcurves):
+            action = bpy.data.actions.new(f"{action.name} {slot_name or ob.name}")
+        anim.action = action
         return _LegacyChannels(action)
+    anim.action = action
     from bpy_extras import anim_utils
 
     slot = action.slots.new(id_type=ob.id_type, name=slot_name or ob.name)

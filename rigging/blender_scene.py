@@ -18,7 +18,23 @@ from ..ema_bvh.recording import Recording
 from .blender_coils import add_recording, recording_info
 from .spec import RigSpec
 
-__all__ = ["add_sound_strip", "build_scene", "check_blend_path", "new_scene", "save_blend"]
+__all__ = ["add_sound_strip", "all_strips", "editor_strips", "set_media_type", "build_scene", "check_blend_path", "new_scene", "save_blend"]
+
+
+def editor_strips(editor: bpy.types.SequenceEditor) -> Any:
+    """The editor's top-level strips (``strips`` in 5.0, ``sequences`` before) with ``new_sound`` … ``new_effect``."""
+    return editor.strips if hasattr(editor, "strips") else editor.sequences
+
+
+def all_strips(editor: bpy.types.SequenceEditor) -> Any:
+    """Every strip of the editor, meta strips' contents included (``strips_all``, before 5.0 ``sequences_all``)."""
+    return editor.strips_all if hasattr(editor, "strips_all") else editor.sequences_all
+
+
+def set_media_type(image_settings: Any, media_type: str) -> None:
+    """``media_type`` (5.0: 'IMAGE' or 'VIDEO', to be set before ``file_format``); older Blenders have none."""
+    if hasattr(image_settings, "media_type"):
+        image_settings.media_type = media_type
 
 
 def new_scene() -> bpy.types.Scene:
@@ -79,7 +95,7 @@ def add_sound_strip(scene: bpy.types.Scene, wav_path: str | os.PathLike, *,
     # Strips start on whole frames (5.0 drops a fraction), so start on the frame at
     # or before the audio's first sample and delay the sound by the remainder.
     whole = math.floor(frame + 1e-9)
-    strip = editor.strips.new_sound(name, str(path), channel=channel, frame_start=whole)
+    strip = editor_strips(editor).new_sound(name, str(path), channel=channel, frame_start=whole)
     strip.frame_start = whole
     strip.sound_offset = max(0.0, (frame - whole) * scene.render.fps_base / scene.render.fps)
     scene.sync_mode = "AUDIO_SYNC"

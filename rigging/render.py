@@ -32,7 +32,7 @@ from mathutils import Matrix, Vector
 from ..ema_bvh.recording import Recording
 from .blender_coils import add_recording, recording_collections, recording_info
 from .blender_rig import Rig, build_rig
-from .blender_scene import add_sound_strip, new_scene
+from .blender_scene import add_sound_strip, all_strips, editor_strips, new_scene, set_media_type
 from .rig_read import recording_from_collection
 from .spec import RigSpec
 
@@ -268,7 +268,7 @@ def setup_render(scene: bpy.types.Scene, rig: Rig, *, view: str = "sagittal",
         out.view_settings.view_transform = "Standard"
         editor = out.sequence_editor_create()
         for k, (name, cam) in enumerate(cams.items()):
-            strip = editor.strips.new_scene(f"EMA {name}", scene, channel=2 + k, frame_start=scene.frame_start)
+            strip = editor_strips(editor).new_scene(f"EMA {name}", scene, channel=2 + k, frame_start=scene.frame_start)
             strip.scene_camera, strip.volume = cam, 0.0  # the sound goes on the output scene only
             strip.transform.offset_x = (k - (len(cams) - 1) / 2) * w
     return RenderSetup(out, scene, rig, coll, cams, view, (out.render.resolution_x, h),
@@ -313,9 +313,11 @@ def add_captions(setup: RenderSetup, labels: Sequence[Any], audio_start_s: float
         b = min(last + 1, round(setup.frame_of(lab.end_s + audio_start_s)))
         if b <= a or not lab.text.strip():
             continue
-        strip = editor.strips.new_effect(f"EMA caption {k}", "TEXT", channel=8 + k % 2, frame_start=a, length=b - a)
+        span = {"length": b - a} if bpy.app.version >= (5, 0, 0) else {"frame_end": b}  # 5.0: length
+        strip = editor_strips(editor).new_effect(f"EMA caption {k}", "TEXT", channel=8 + k % 2, frame_start=a, **span)
         strip.text, strip.font_size = lab.text, max(8.0, size * setup.size[1])
-        strip.location, strip.anchor_y = (0.5, 0.04), "BOTTOM"
+        strip.location = (0.5, 0.04)
+        setattr(strip, "anchor_y" if hasattr(strip, "anchor_y") else "align_y", "BOTTOM")  # align_y before 4.4
         strip.use_box, strip.box_color = True, (0.0, 0.0, 0.0, 0.5)
         strips.append(strip)
     return strips
@@ -337,9 +339,9 @@ def render_still(setup: RenderSetup, frame: int, path: str | os.PathLike) -> Pat
     """Render one frame of the output scene to a PNG (background mode has no pixels in Render Result)."""
     sc = setup.scene
     img = sc.render.image_settings
-    old = (img.media_type, img.file_format, sc.render.filepath, sc.frame_current)
+    old = (getattr(img, "media_type", "IMAGE"), img.file_format, sc.render.filepath, sc.frame_current)
     try:
-        img.media_type = "IMAGE"
+        set_media_type(img, "IMAGE")
         img.file_format, img.color_mode = "PNG", "RGB"
         sc.render.filepath = str(Path(path).resolve())
         sc.frame_set(int(frame))
@@ -347,7 +349,7 @@ def render_still(setup: RenderSetup, frame: int, path: str | os.PathLike) -> Pat
             setup.source.frame_set(int(frame))
         bpy.ops.render.render(write_still=True, scene=sc.name)
     finally:
-        img.media_type = old[0]
+        set_media_type(img, old[0])
         if old[0] == "IMAGE":
             img.file_format = old[1]
         sc.render.filepath = old[2]
@@ -357,13 +359,13 @@ def render_still(setup: RenderSetup, frame: int, path: str | os.PathLike) -> Pat
 
 def _video_settings(scene: bpy.types.Scene, stereo: bool) -> None:
     img = scene.render.image_settings
-    img.media_type = "VIDEO"  # 5.0: before file_format, else FFMPEG is not a valid choice
+    set_media_type(img, "VIDEO")  # 5.0: before file_format, else FFMPEG is not a valid choice
     img.file_format = "FFMPEG"
     ff = scene.render.ffmpeg
     ff.format, ff.codec = "MPEG4", "H264"
     ff.constant_rate_factor, ff.ffmpeg_preset = "MEDIUM", "REALTIME"
     editor = scene.sequence_editor
-    sound = editor is not None and any(s.type == "SOUND" and not s.mute for s in editor.strips_all)
+    sound = editor is not None and any(s.type == "SOUND" and not s.mute for s in all_strips(editor))
     ff.audio_codec = "AAC" if sound else "NONE"  # no sound strip: no (silent) audio track
     ff.audio_mixrate, ff.audio_channels = 48000, "STEREO" if stereo else "MONO"
     scene.render.use_file_extension = True

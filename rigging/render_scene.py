@@ -10,6 +10,7 @@ whether the render succeeded or failed.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -64,11 +65,14 @@ def render_open_recording(recording: bpy.types.Collection, out_path: str | os.Pa
     rec, _ = recording_from_collection(recording)
     info = recording_info(recording)
     src = str(info.get("file", ""))
-    if audio is None:
-        audio = companion_audio(recording) or False
+    if audio is None:  # found next to the recording; a Blender built without sound (some bpy modules) skips it
+        audio = (companion_audio(recording) or False) if bpy.app.build_options.audaspace else False
     if labels is None:
         labels = (find_companion(src, LABEL_SUFFIXES) if src else None) or False
-    name = str(info.get("name") or recording.name)
+    # a name of its own: a recording or rig of the same name would replace the user's
+    name = f"{info.get('name') or recording.name} (render)"
+    if spec is not None:
+        spec = dataclasses.replace(spec, name=f"EMA rig {name}")
     window = bpy.context.window
     shown = window.scene if window is not None else None
     before = _ids()

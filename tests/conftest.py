@@ -27,6 +27,9 @@ SHARED_DATA = (PROJECT_ROOT / ".." / "shared" / "data").resolve()
 FIXTURES = PROJECT_ROOT / "fixtures"
 EXTENSION_MODULE = "bl_ext.user_default.ema_rig"
 
+#: tests/stock runs only in the stock-Blender job (a venv with nothing but bpy; see .ci/run).
+collect_ignore = [] if os.environ.get("EMA_STOCK_ZIP") else ["stock"]
+
 _USER_RESOURCES = tempfile.mkdtemp(prefix="ema-rig-blender-user-")
 os.environ.setdefault("BLENDER_USER_RESOURCES", _USER_RESOURCES)
 
@@ -34,6 +37,8 @@ os.environ.setdefault("BLENDER_USER_RESOURCES", _USER_RESOURCES)
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
+        if os.environ.get("CI"):  # CI runs with ../shared beside the clone: a missing folder is a failure
+            pytest.fail(f"CI: {SHARED_DATA} is missing, so the real-data tests cannot run")
         pytest.skip("../shared/data not available")
     return SHARED_DATA
 

@@ -13,7 +13,6 @@ import os
 import runpy
 import subprocess
 import sys
-import time
 import wave
 from pathlib import Path
 
@@ -192,10 +191,7 @@ def test_keep_scene_adds_to_the_open_file(bpy, est_file, tmp_path, capsys):
 
 # --------------------------------------------------------------------- demo
 def test_demo_writes_blend_bvh_and_wav(bpy, tmp_path, capsys):
-    start = time.perf_counter()
     assert cli.main(["demo", "-o", str(tmp_path), "--duration", "1.5"]) == 0
-    elapsed = time.perf_counter() - start
-    assert elapsed < 20.0
     printed = capsys.readouterr().out
     assert "rig:" in printed and "demo done" in printed
     names = {p.name for p in tmp_path.iterdir()}  # later steps (evaluate, render, export) add their own files

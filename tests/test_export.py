@@ -152,6 +152,8 @@ def _validator() -> tuple[str, Path]:
     base = Path(os.environ.get("EMA_GLTF_VALIDATOR_DIR", ROOT / ".ci" / "node" / "node_modules"))
     found = next((d for d in (base, base / "node_modules") if (d / "gltf-validator").is_dir()), None)
     if node is None or found is None:
+        if os.environ.get("CI"):  # .ci/run installs it: in CI a missing validator is a failure
+            pytest.fail("CI: the glTF validator is missing (.ci/run installs it with npm)")
         pytest.skip("glTF validator not installed: `npm install --prefix .ci/node gltf-validator` "
                     "(or set EMA_GLTF_VALIDATOR_DIR) and put node on PATH")
     return node, found
