@@ -1,0 +1,462 @@
+"""Gesture landmarks in the convention of MVIEW's ``lp_findgest`` / ``DelimitGest`` (Tiede, Haskins).
+
+For a signal (a coil's position, one component, an inter-coil distance …) and a
+time window, seven landmarks are found from its velocity ``v`` (tangential
+velocity of a multi-component signal, absolute velocity of a 1-D one; central
+differences, :func:`.kinematics.derivative`), in seconds:
+
+``gons``   gesture onset   ``pvel``  peak velocity (closing)   ``nons``  nucleus onset
+``maxc``   maximum constriction (velocity minimum)   ``noffs`` nucleus offset
+``pvel2``  peak velocity (release)   ``goffs`` gesture offset
+
+The search follows MVIEW:
+
+1. ``fv`` = ``v`` smoothed by a 3rd-order Butterworth low-pass at ``smooth`` × Nyquist
+   (0.2, zero-phase, gaps bridged by linear interpolation); its local minima are
+   candidate constrictions and gesture limits.
+2. MAXC is the minimum of ``fv`` nearest an anchor time (MVIEW's click; without one, the
+   minimum with the highest peaks on both sides of it, i.e. the deepest valley), with a
+   minimum on either side; it must lie in the window (or in ``maxc_window``).
+3. The gesture's limits are the nearest minima before and after MAXC whose ``fv``
+   range towards MAXC exceeds ``onset_peak`` (0.2) / ``offset_peak`` (0.15) of the
+   largest ``fv`` in the window (small plateau peaks are skipped), clipped to the window.
+4. On ``v``: PVEL and PVEL2 are its maxima between the limits and MAXC, then MAXC
+   is the minimum of ``v`` between PVEL and PVEL2.
+5. Thresholds, each a fraction of the velocity range of its side:
+   GONS is the first sample after the lower limit where ``v - v[lim] > gons·(v[PVEL] - v[lim])``,
+   NONS the last sample before MAXC with ``v - v[MAXC] > nons·(v[PVEL] - v[MAXC])``,
+   NOFFS the first after MAXC with ``v - v[MAXC] > noffs·(v[PVEL2] - v[MAXC])``,
+   GOFFS the last before the upper limit with ``v - v[lim] > goffs·(v[PVEL2] - v[lim])``.
+
+Defaults: 20 % for gesture onset/offset and 15 % for the nucleus (``Thresholds``);
+MVIEW's own configuration dialog starts all four at 20 % (``Thresholds.mview()``).
+Times are sample times (a landmark sits on a sample).  Velocities are reported in
+mm/s (MVIEW's export uses cm/s), positions in mm.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._atomic import atomic_write
+from .kinematics import Palate, SignalSpec, derivative, distance, jaw_opening, palate_distance, parse_signal
+from .labels import Label
+from .recording import Recording
+
+__all__ = [
+    "LANDMARKS",
+    "Gesture",
+    "GestureFinder",
+    "Thresholds",
+    "TrackSignal",
+    "find_gesture",
+    "gestures_for_labels",
+    "landmark_rows",
+    "landmark_signal",
+    "plot_gesture",
+    "write_landmarks_csv",
+    "write_landmarks_textgrid",
+]
+
+LANDMARKS = ("gons", "pvel", "nons", "maxc", "noffs", "pvel2", "goffs")
+
+
+@dataclasses.dataclass(frozen=True)
+class Thresholds:
+    """Fractions of the velocity range: landmark thresholds and the peak validation of step 3."""
+
+    gons: float = 0.2
+    nons: float = 0.15
+    noffs: float = 0.15
+    goffs: float = 0.2
+    onset_peak: float = 0.2
+    offset_peak: float = 0.15
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and 0.0 <= float(v) < 1.0):
+                raise ValueError(f"threshold {f.name} must be a fraction in [0, 1), got {v!r}")
+
+    @classmethod
+    def mview(cls) -> Thresholds:
+        """MVIEW ``lp_findgest``'s configuration defaults: 20 % for all four landmarks."""
+        return cls(0.2, 0.2, 0.2, 0.2, 0.2, 0.15)
+
+
+@dataclasses.dataclass
+class TrackSignal:
+    """The signal landmarks are measured on: ``values`` ``(F, k)`` mm with named ``components``."""
+
+    name: str
+    times: np.ndarray
+    values: np.ndarray
+    components: tuple[str, ...]
+    sample_rate: float
+
+    @property
+    def speed(self) -> np.ndarray:
+        """``(F,)`` mm/s: tangential velocity (k > 1) or absolute velocity (k = 1)."""
+        v = derivative(self.values, self.times)
+        return np.linalg.norm(v, axis=-1)
+
+
+def landmark_signal(rec: Recording, spec: str | SignalSpec, *, palate: Palate | np.ndarray | None = None
+                    ) -> TrackSignal:
+    """The position-like signal behind a spec: ``T1.speed`` → T1's position (velocity = its speed), …
+
+    ``T1``/``T1.pos``/``T1.speed``: all components (y, z for 2-D data); ``T1.speed2d``:
+    y, z; ``T1.z``/``T1.vz``: z; ``UL-LL``/``UL-LL.v``: the distance (``.2d``/``.v2d``
+    in the midsagittal plane); ``T1.palate``, ``jaw.opening``: those distances.
+    Accelerations are not gestures' positions and are refused.
+    """
+    s = spec if isinstance(spec, SignalSpec) else parse_signal(spec, rec.coils)
+    q = s.quantity
+
+    def one(name: str, values: np.ndarray) -> TrackSignal:
+        return TrackSignal(s.text, rec.times, values[:, None], (name,), rec.sample_rate)
+
+    if s.is_distance:
+        return one("dist", distance(rec, *s.coils, dims=2 if q in ("2d", "v2d") else 3))
+    coil = s.coils[0]
+    c = rec.index(coil)
+    p = np.where(rec.valid[:, c, None], rec.positions[:, c], np.nan)
+    if q in ("pos", "speed", "speed2d"):
+        comps = ("y", "z") if (q == "speed2d" or rec.dimensions == 2) else ("x", "y", "z")
+        cols = [{"x": 0, "y": 1, "z": 2}[k] for k in comps]
+        return TrackSignal(s.text, rec.times, p[:, cols], comps, rec.sample_rate)
+    if q in ("x", "y", "z", "vx", "vy", "vz"):
+        axis = q[-1]
+        return one(axis, p[:, {"x": 0, "y": 1, "z": 2}[axis]])
+    if q == "palate":
+        if palate is None:
+            raise ValueError(f"signal {s.text!r} needs a palate (a contour, a palate trace or a mesh)")
+        return one("palate", palate_distance(rec, coil, palate))
+    if q == "opening":
+        return one("opening", jaw_opening(rec, coil))
+    raise ValueError(f"signal {s.text!r}: landmarks need a position-like signal (a coil, a component, a "
+                     "distance), not an acceleration")
+
+
+@dataclasses.dataclass
+class Gesture:
+    """One gesture: sample indices of the landmarks (None when none was found, with ``note`` saying why)."""
+
+    signal: str
+    window: tuple[float, float]
+    label: str = ""
+    index: dict[str, int] | None = None
+    time: dict[str, float] = dataclasses.field(default_factory=dict)
+    position: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    speed: dict[str, float] = dataclasses.field(default_factory=dict)
+    components: tuple[str, ...] = ()
+    peak_displacement: float = float("nan")
+    peak_displacement2: float = float("nan")
+    invalid_samples: int = 0
+    note: str = ""
+    label_interval: tuple[float, float] | None = None
+    source: str = ""
+
+    @property
+    def found(self) -> bool:
+        return self.index is not None
+
+
+def _fix_nan(v: np.ndarray) -> np.ndarray:
+    ok = np.isfinite(v)
+    if ok.all() or not ok.any():
+        return np.where(ok, v, 0.0)
+    idx = np.arange(len(v))
+    return np.interp(idx, idx[ok], v[ok])
+
+
+class GestureFinder:
+    """Velocity, smoothed velocity and its minima computed once for a signal; :meth:`find` per window."""
+
+    def __init__(self, signal: TrackSignal, thresholds: Thresholds | None = None, smooth: float | None = 0.2):
+        self.signal = signal
+        self.thresholds = thresholds or Thresholds()
+        self.times = np.asarray(signal.times, dtype=np.float64)
+        self.speed = signal.speed  # mm/s, NaN where undefined
+        self.valid = np.isfinite(self.speed)
+        v = _fix_nan(self.speed)
+        self.v = v - (v.min() if len(v) else 0.0)
+        fv = self.v
+        if smooth:
+            if not 0.0 < smooth < 1.0:
+                raise ValueError(f"smooth must be a fraction of the Nyquist frequency in (0, 1), got {smooth!r}")
+            from scipy.signal import butter, filtfilt
+
+            b, a = butter(3, smooth)
+            if len(fv) > 3 * max(len(a), len(b)):
+                fv = filtfilt(b, a, fv)
+        self.fv = fv
+        d = np.concatenate(([False], np.diff(fv) > 0))
+        self.minima = np.flatnonzero(~d[:-1] & d[1:]) if len(fv) > 1 else np.zeros(0, dtype=np.intp)
+
+    def _window(self, start: float, end: float) -> tuple[int, int]:
+        h = int(np.searchsorted(self.times, start - 1e-9, side="left"))
+        t = int(np.searchsorted(self.times, end + 1e-9, side="right")) - 1
+        return h, t
+
+    def find(self, window: tuple[float, float], anchor: float | None = None, *, label: str = "",
+             maxc_window: tuple[float, float] | None = None) -> Gesture:
+        """The gesture in ``window`` (start, end s) whose constriction is nearest ``anchor`` (s).
+
+        Without an anchor the constriction is the velocity minimum of the window (or of
+        ``maxc_window``) with the highest velocity peaks on both sides of it (the
+        deepest valley), so a window that holds one gesture finds it wherever it sits.
+        """
+        start, end = float(window[0]), float(window[1])
+        g = Gesture(self.signal.name, (start, end), label, components=self.signal.components)
+        if not end > start:
+            g.note = f"empty window {start:g}-{end:g} s"
+            return g
+        h, t = self._window(start, end)
+        if t - h < 4:
+            g.note = "window holds fewer than 5 samples"
+            return g
+        if not self.valid[h:t + 1].any():
+            g.note = "no valid sample in the window"
+            return g
+        mh, mt = (h, t) if maxc_window is None else self._window(*maxc_window)
+        mh, mt = max(mh, h), min(mt, t)
+        minima, fv, v, th = self.minima, self.fv, self.v, self.thresholds
+        inside = minima[(minima >= mh) & (minima <= mt)]
+        if not len(inside):
+            g.note = "no velocity minimum (constriction) in the window"
+            return g
+        if anchor is None:  # the deepest valley: between the highest velocity peaks on either side
+            seg = fv[h:t + 1]
+            left = np.maximum.accumulate(seg)[inside - h]
+            right = np.maximum.accumulate(seg[::-1])[::-1][inside - h]
+            pick = inside[int(np.argmax(np.minimum(left, right) - fv[inside]))]
+        else:  # MVIEW: the minimum nearest the clicked time
+            offs = int(np.clip(np.searchsorted(self.times, float(anchor)), 0, len(self.times) - 1))
+            pick = inside[int(np.argmin(np.abs(inside - offs)))]
+        n = int(np.searchsorted(minima, pick))
+        if n == 0 or n == len(minima) - 1:
+            g.note = "the velocity minimum has no minimum before or after it"
+            return g
+        maxc = int(minima[n])
+        max_v = float(fv[h:t + 1].max())
+        nn = n - 1
+        lo = h
+        while nn >= 0:
+            cand = int(minima[nn])
+            seg = fv[cand:maxc + 1]
+            if seg.max() - seg.min() > th.onset_peak * max_v:
+                lo = cand
+                break
+            nn -= 1
+        lo = max(lo, h)
+        nn = n + 1
+        hi = t
+        while nn < len(minima):
+            cand = int(minima[nn])
+            seg = fv[maxc:cand + 1]
+            if seg.max() - seg.min() > th.offset_peak * max_v:
+                hi = cand
+                break
+            nn += 1
+        hi = min(hi, t)
+        if not lo < maxc < hi:
+            g.note = "the constriction lies at the edge of the window"
+            return g
+        pvel = lo + int(np.argmax(v[lo:maxc + 1]))
+        pvel2 = maxc + int(np.argmax(v[maxc:hi + 1]))
+        maxc = pvel + int(np.argmin(v[pvel:pvel2 + 1]))
+        # (landmark, search from, to, reference minimum, peak, threshold, take the last crossing)
+        searches = (("gons", lo, pvel, lo, pvel, th.gons, False), ("nons", pvel, maxc, maxc, pvel, th.nons, True),
+                    ("noffs", maxc, pvel2, maxc, pvel2, th.noffs, False),
+                    ("goffs", pvel2, hi, hi, pvel2, th.goffs, True))
+        found = {"pvel": pvel, "maxc": maxc, "pvel2": pvel2}
+        for name, a, b, ref, peak, frac, last in searches:
+            k = np.flatnonzero(v[a:b + 1] - v[ref] > frac * (v[peak] - v[ref]))
+            if not len(k):
+                g.note = f"no {name}: the velocity never crosses its {frac:.0%} threshold"
+                return g
+            found[name] = a + int(k[-1] if last else k[0])
+        self._fill(g, {k: found[k] for k in LANDMARKS})
+        return g
+
+    def _fill(self, g: Gesture, idx: dict[str, int]) -> None:
+        vals = self.signal.values
+        g.index = idx
+        g.time = {k: float(self.times[i]) for k, i in idx.items()}
+        g.position = {k: vals[i].copy() for k, i in idx.items()}
+        g.speed = {k: float(self.speed[i]) for k, i in idx.items()}
+        g.peak_displacement = float(np.linalg.norm(vals[idx["maxc"]] - vals[idx["gons"]]))
+        g.peak_displacement2 = float(np.linalg.norm(vals[idx["goffs"]] - vals[idx["maxc"]]))
+        g.invalid_samples = int((~self.valid[idx["gons"]:idx["goffs"] + 1]).sum())
+        if g.invalid_samples:
+            g.note = f"{g.invalid_samples} invalid samples inside the gesture (bridged for the search)"
+
+
+def find_gesture(signal: TrackSignal, window: tuple[float, float], anchor: float | None = None, *,
+                 thresholds: Thresholds | None = None, smooth: float | None = 0.2) -> Gesture:
+    """One gesture in ``window`` (see :class:`GestureFinder`; build one finder for many windows)."""
+    return GestureFinder(signal, thresholds, smooth).find(window, anchor)
+
+
+def gestures_for_labels(finder: GestureFinder, labels: Iterable[Label], *, match: str | None = None,
+                        pad_s: float = 0.1, offset_s: float = 0.0) -> list[Gesture]:
+    """One gesture per label interval whose text matches ``match`` (a regex, ``re.search``; None = all).
+
+    Each interval (on the audio clock: EMA time = label time − ``offset_s``) is
+    searched padded by ``pad_s`` on both sides, since gestures start before their
+    acoustic segment; the maximum constriction must lie inside the interval itself.
+    """
+    if pad_s < 0 or not np.isfinite(pad_s):
+        raise ValueError(f"pad must be a non-negative number of seconds, got {pad_s!r}")
+    try:
+        pattern = None if match is None else re.compile(match)
+    except re.error as exc:
+        raise ValueError(f"--label-match {match!r} is not a regular expression: {exc}") from None
+    out = []
+    for lab in labels:
+        if pattern is not None and not pattern.search(lab.text):
+            continue
+        a, b = lab.start_s - offset_s, lab.end_s - offset_s
+        if not b > a:
+            continue  # point labels mark no interval
+        g = finder.find((a - pad_s, b + pad_s), label=lab.text, maxc_window=(a, b))
+        g.label_interval = (a, b)
+        out.append(g)
+    return out
+
+
+# ----------------------------------------------------------------------------- tables
+def landmark_rows(gestures: Sequence[Gesture]) -> tuple[list[str], list[list[Any]]]:
+    """Header (units in brackets) and one row per gesture: times, positions and speeds at each landmark."""
+    comps: list[str] = []
+    for g in gestures:
+        for c in g.components:
+            if c not in comps:
+                comps.append(c)
+    header = ["source", "signal", "label", "window start (s)", "window end (s)"]
+    header += [f"{k} (s)" for k in LANDMARKS]
+    header += [f"{k} {c} (mm)" for c in comps for k in LANDMARKS]
+    header += [f"{k} speed (mm/s)" for k in LANDMARKS]
+    header += ["pd (mm)", "pd2 (mm)", "invalid samples", "note"]
+    rows = []
+    for g in gestures:
+        row: list[Any] = [g.source, g.signal, g.label, g.window[0], g.window[1]]
+        row += [g.time.get(k) for k in LANDMARKS]
+        for c in comps:
+            i = g.components.index(c) if c in g.components else None
+            row += [None if i is None or k not in g.position else float(g.position[k][i]) for k in LANDMARKS]
+        row += [g.speed.get(k) for k in LANDMARKS]
+        row += [g.peak_displacement if g.found else None, g.peak_displacement2 if g.found else None,
+                g.invalid_samples if g.found else None, g.note]
+        rows.append(row)
+    return header, rows
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return "" if not np.isfinite(v) else f"{v:.6g}"
+    text = str(v)
+    return '"' + text.replace('"', '""') + '"' if any(ch in text for ch in ',"\n\r') else text
+
+
+def write_landmarks_csv(path: str | os.PathLike, gestures: Sequence[Gesture]) -> Path:
+    """The landmark table as CSV (one row per gesture; empty cells where nothing was found)."""
+    header, rows = landmark_rows(gestures)
+    p = Path(path)
+    with atomic_write(p, "w") as fh:
+        fh.write(",".join(_cell(h) for h in header) + "\n")
+        for row in rows:
+            fh.write(",".join(_cell(v) for v in row) + "\n")
+    return p
+
+
+def _tg_text(text: str) -> str:
+    return '"' + text.replace('"', '""') + '"'
+
+
+def write_landmarks_textgrid(path: str | os.PathLike, gestures: Sequence[Gesture], *, xmin: float, xmax: float,
+                             tier_names: dict[str, str] | None = None) -> Path:
+    """A Praat TextGrid (long text format, UTF-8) with one point tier per signal, marks ``GONS`` … ``GOFFS``.
+
+    Points of one tier are sorted by time; landmarks of neighbouring gestures that
+    fall on the same time are joined in one mark (``GOFFS+GONS``), as Praat allows
+    only one point per time.  ``xmin``/``xmax`` are widened to cover every point.
+    """
+    tiers: dict[str, dict[float, list[str]]] = {}
+    for g in gestures:
+        tier = tiers.setdefault(g.signal, {})
+        for k in LANDMARKS:
+            if k in g.time:
+                tier.setdefault(round(g.time[k], 9), []).append(k.upper())
+    names = tier_names or {}
+    all_t = [t for tier in tiers.values() for t in tier]
+    lo = min([xmin, *all_t]) if all_t else xmin
+    hi = max([xmax, *all_t]) if all_t else xmax
+    if not hi > lo:
+        hi = lo + 1e-3
+    lines = ['File type = "ooTextFile"', 'Object class = "TextGrid"', "", f"xmin = {lo!r}", f"xmax = {hi!r}",
+             "tiers? <exists>", f"size = {len(tiers)}", "item []:"]
+    for i, (signal, tier) in enumerate(tiers.items(), 1):
+        lines += [f"    item [{i}]:", '        class = "TextTier"', f"        name = {_tg_text(names.get(signal, signal))}",
+                  f"        xmin = {lo!r}", f"        xmax = {hi!r}", f"        points: size = {len(tier)}"]
+        for j, t in enumerate(sorted(tier), 1):
+            lines += [f"        points [{j}]:", f"            number = {t!r}",
+                      f"            mark = {_tg_text('+'.join(tier[t]))}"]
+    p = Path(path)
+    with atomic_write(p, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    return p
+
+
+# ----------------------------------------------------------------------------- plot
+def plot_gesture(path: str | os.PathLike, finder: GestureFinder, gesture: Gesture, *, margin_s: float = 0.1) -> Path:
+    """A PNG of one token: position components (mm) above, speed (mm/s) below, landmarks as lines."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ImportError("--plot needs matplotlib: pip install 'ema-rig[plot]'") from None
+    sig = finder.signal
+    a, b = gesture.window
+    if gesture.found:
+        a, b = min(a, gesture.time["gons"]), max(b, gesture.time["goffs"])
+    sel = (finder.times >= a - margin_s) & (finder.times <= b + margin_s)
+    t = finder.times[sel]
+    fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(7, 5), constrained_layout=True)
+    for i, c in enumerate(sig.components):
+        ax1.plot(t, sig.values[sel, i], label=c)
+    ax1.set_ylabel("position (mm)")
+    ax1.legend(loc="upper right", fontsize=8)
+    ax2.plot(t, finder.speed[sel], color="k", label="speed")
+    ax2.set_ylabel("speed (mm/s)")
+    ax2.set_xlabel("time (s)")
+    title = f"{sig.name}" + (f" — {gesture.label}" if gesture.label else "")
+    if gesture.found:
+        for ax in (ax1, ax2):
+            ax.axvspan(gesture.time["nons"], gesture.time["noffs"], color="tab:green", alpha=0.2)
+            ax.axvspan(gesture.time["gons"], gesture.time["goffs"], color="tab:green", alpha=0.08)
+            for k in LANDMARKS:
+                ax.axvline(gesture.time[k], color="tab:red", lw=0.8, ls=":")
+        top = ax2.get_ylim()[1]
+        for k in LANDMARKS:
+            ax2.text(gesture.time[k], top, k.upper(), rotation=90, va="top", ha="right", fontsize=7)
+    else:
+        title += f" (no gesture: {gesture.note})"
+    ax1.set_title(title, fontsize=10)
+    p = Path(path)
+    with atomic_write(p, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=110)
+    plt.close(fig)
+    return p
