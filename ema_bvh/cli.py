@@ -32,7 +32,7 @@ from .errors import EmaFormatError
 
 PROG = "ema2bvh"
 #: Extensions picked up when a directory is given as input.
-CORPUS_EXTENSIONS = (".ema", ".pos", ".tsv", ".amp")
+CORPUS_EXTENSIONS = (".ema", ".pos", ".tsv", ".amp", ".mat")
 SYNTHETIC = "<synthetic speaker>"
 
 

@@ -29,6 +29,7 @@ FORMATS = {
     "carstens-text": "Carstens text export (.txt/.tsv, 7 columns per channel)",
     "ndi-tsv": "NDI Wave export (.tsv)",
     "bvh": "Biovision hierarchy (.bvh), multi-root or dummy-root",
+    "mview-mat": "MVIEW/MAVIS MATLAB struct array NAME/SRATE/SIGNAL (.mat, v5/v7; v7.3 with h5py)",
 }
 
 _AG500_POS_RECORD = 12 * 7 * 4
@@ -55,6 +56,8 @@ def sniff_format(path: str | os.PathLike) -> str:
         return "est"
     if head.startswith(b"AG50xDATA_V"):
         return "ag50x-amp" if b"Calf_Channel_0" in head else "ag50x-pos"
+    if head.startswith(b"MATLAB 5.0 MAT-file") or head[512:520] == b"\x89HDF\r\n\x1a\n":
+        return "mview-mat"  # v5/v7 header text; v7.3 is HDF5 behind a 512-byte user block
     text_head = head.lstrip(b"\xef\xbb\xbf").lstrip()
     if text_head[:9].upper() == b"HIERARCHY":
         return "bvh"
@@ -161,6 +164,10 @@ def read_recording(
         from .bvh import read_bvh
 
         rec = read_bvh(p, **options)
+    elif fmt == "mview-mat":
+        from .mview import read_mview
+
+        rec = read_mview(p, **options)
     elif fmt in ("ag500-amp", "ag50x-amp"):
         rec = _solve_amplitude_file(p, fmt, **options)
     else:  # pragma: no cover - sniff_format only returns known names

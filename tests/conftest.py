@@ -3,6 +3,7 @@
 * ``shared_data``: the real files in ``../shared/data`` beside the project; tests
   that use it skip cleanly when it is absent (a user's clone does not have it).
 * ``synthetic``: the built-in synthetic speaker (small, deterministic).
+* ``maker``: ``fixtures/make_fixtures.py`` loaded as a module.
 * ``bpy``: the Blender module with a fresh empty scene; skips where bpy is missing.
   Blender's user resources are redirected to a temporary directory *before*
   bpy is first imported, so tests never touch the developer's configuration.
@@ -41,6 +42,17 @@ def shared_data() -> Path:
 @pytest.fixture(scope="session")
 def fixtures_dir() -> Path:
     return FIXTURES
+
+
+@pytest.fixture(scope="session")
+def maker(fixtures_dir):
+    """``fixtures/make_fixtures.py`` as a module: the fixture recordings and the script that writes them."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_fixtures", fixtures_dir / "make_fixtures.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 @pytest.fixture(scope="session")

@@ -2,21 +2,10 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 
 from ema_rig.ema_bvh import read_recording, sniff_format
-
-
-@pytest.fixture(scope="module")
-def maker(fixtures_dir):
-    spec = importlib.util.spec_from_file_location("make_fixtures", fixtures_dir / "make_fixtures.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 CASES = {
     "synthetic_le.ema": ("est", None),
