@@ -9,6 +9,8 @@ from __future__ import annotations
 import bpy
 
 from . import ops_eval, ops_geometry, ops_import, ops_rig, panel, props, props_rig
+from .ops_kinematics import CLASSES as KINEMATICS_OPERATORS
+from .panel_kinematics import CLASSES as KINEMATICS_PANELS
 
 CLASSES: tuple[type, ...] = (
     *props_rig.CLASSES,
@@ -17,7 +19,9 @@ CLASSES: tuple[type, ...] = (
     *ops_rig.CLASSES,
     *ops_eval.CLASSES,
     *ops_geometry.CLASSES,
+    *KINEMATICS_OPERATORS,
     *panel.CLASSES,
+    *KINEMATICS_PANELS,
 )
 
 

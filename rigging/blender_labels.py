@@ -31,25 +31,28 @@ def _key(frame: int, name: str) -> str:
     return f"{int(frame)} {name}"
 
 
-def remove_label_markers(scene: bpy.types.Scene) -> int:
-    """Delete the markers an earlier :func:`add_label_markers` made; returns how many went."""
-    made = set(scene.get(MARKERS_PROP, []))
+def remove_label_markers(scene: bpy.types.Scene, prop: str = MARKERS_PROP) -> int:
+    """Delete the markers an earlier :func:`add_label_markers` (with the same ``prop``) made; how many went."""
+    made = set(scene.get(prop, []))
     gone = [m for m in scene.timeline_markers if _key(m.frame, m.name) in made]
     for m in gone:
         scene.timeline_markers.remove(m)
-    if MARKERS_PROP in scene:
-        del scene[MARKERS_PROP]
+    if prop in scene:
+        del scene[prop]
     return len(gone)
 
 
 def add_label_markers(scene: bpy.types.Scene, labels: Sequence[Label] | str | os.PathLike, *, t0_s: float,
                       fps: float | None = None, fps_base: float | None = None, frame_start: float = 1.0,
-                      offset_s: float = 0.0, replace: bool = True) -> list[bpy.types.TimelineMarker]:
+                      offset_s: float = 0.0, replace: bool = True, prop: str = MARKERS_PROP,
+                      ) -> list[bpy.types.TimelineMarker]:
     """A timeline marker at the start of every label (a file path is read with :func:`read_labels`).
 
     ``t0_s`` is the EMA time on scene frame ``frame_start`` (the recording's
     first sample); ``fps``/``fps_base`` default to the scene's.  ``replace``
-    first removes the markers of an earlier call.  Returns the new markers.
+    first removes the markers of an earlier call.  ``prop`` names the scene
+    property that remembers them (another one keeps another set of markers apart,
+    e.g. gesture landmarks).  Returns the new markers.
     """
     if isinstance(labels, (str, os.PathLike)):
         labels = read_labels(labels)
@@ -59,14 +62,14 @@ def add_label_markers(scene: bpy.types.Scene, labels: Sequence[Label] | str | os
     frames = [round(ema_time_to_frame(lab.start_s - offset_s, float(t0_s), fps, fps_base, float(frame_start)))
               for lab in labels]  # raises ValueError on a bad frame rate before anything changes
     if replace:
-        remove_label_markers(scene)
-    made = list(scene.get(MARKERS_PROP, []))
+        remove_label_markers(scene, prop)
+    made = list(scene.get(prop, []))
     out = []
     for lab, frame in zip(labels, frames, strict=True):
         name = lab.text.strip()
         out.append(scene.timeline_markers.new(name, frame=int(frame)))
         made.append(_key(frame, name))
-    scene[MARKERS_PROP] = made
+    scene[prop] = made
     return out
 
 
