@@ -86,27 +86,28 @@ def derivative(values: np.ndarray, times: np.ndarray, valid: np.ndarray | None =
     ok = finite if valid is None else np.asarray(valid, dtype=bool) & finite
     if ok.shape != finite.shape:
         raise ValueError(f"valid must have shape {finite.shape}, got {ok.shape}")
-    out = np.full_like(y, np.nan)
     if n < 2:
-        return out
+        return np.full_like(y, np.nan)
     extra = (slice(None),) + (None,) * (y.ndim - 1)
-    prev_ok = np.zeros_like(ok)
-    next_ok = np.zeros_like(ok)
-    prev_ok[1:] = ok[:-1] & ok[1:]
-    next_ok[:-1] = ok[1:] & ok[:-1]
-    both = prev_ok & next_ok
-    only_next = next_ok & ~prev_ok
-    only_prev = prev_ok & ~next_ok
+    out = np.empty_like(y)
     with np.errstate(invalid="ignore"):
-        central = (y[2:] - y[:-2]) / (t[2:] - t[:-2])[extra]
+        np.divide(y[2:] - y[:-2], (t[2:] - t[:-2])[extra], out=out[1:-1])
+        out[0] = (y[1] - y[0]) / (t[1] - t[0])
+        out[-1] = (y[-1] - y[-2]) / (t[-1] - t[-2])
+    if ok.all():
+        return out
+    # within valid runs only: one-sided at a run's ends, nothing for a lone valid sample
+    prev_ok = np.zeros_like(ok)
+    prev_ok[1:] = ok[:-1]
+    next_ok = np.zeros_like(ok)
+    next_ok[:-1] = ok[1:]
+    only_next = ok & next_ok & ~prev_ok
+    only_prev = ok & prev_ok & ~next_ok
+    with np.errstate(invalid="ignore"):
         forward = (y[1:] - y[:-1]) / (t[1:] - t[:-1])[extra]
-    m = both[1:-1]
-    inner = out[1:-1]
-    inner[m] = central[m]
-    fwd = out[:-1]
-    fwd[only_next[:-1]] = forward[only_next[:-1]]
-    bwd = out[1:]
-    bwd[only_prev[1:]] = forward[only_prev[1:]]
+    out[~(ok & (prev_ok | next_ok))] = np.nan
+    out[:-1][only_next[:-1]] = forward[only_next[:-1]]
+    out[1:][only_prev[1:]] = forward[only_prev[1:]]
     return out
 
 
@@ -149,8 +150,8 @@ def _dims(rec: Recording, dims: int | None) -> list[int]:
 
 def speed(rec: Recording, coil: str | None = None, dims: int | None = None) -> np.ndarray:
     """Tangential velocity (mm/s): ``|v|`` over x, y, z, or over y, z with ``dims=2`` (default: the data's)."""
-    v = velocity(rec, coil)
-    return np.linalg.norm(v[..., _dims(rec, dims)], axis=-1)
+    v = velocity(rec, coil)[..., _dims(rec, dims)]
+    return np.sqrt(np.einsum("...i,...i->...", v, v))
 
 
 def acceleration(rec: Recording, coil: str | None = None) -> np.ndarray:
