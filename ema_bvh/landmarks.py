@@ -28,6 +28,10 @@ The search follows MVIEW:
    NOFFS the first after MAXC with ``v - v[MAXC] > noffs·(v[PVEL2] - v[MAXC])``,
    GOFFS the last before the upper limit with ``v - v[lim] > goffs·(v[PVEL2] - v[lim])``.
 
+For a one-dimensional signal a velocity minimum is a turning point either way (a
+closure or an opening of the lips); ``extremum="min"`` (or ``"max"``) keeps only
+candidates where the signal is lower (higher) than at both neighbouring velocity peaks.
+
 Defaults: 20 % for gesture onset/offset and 15 % for the nucleus (``Thresholds``);
 MVIEW's own configuration dialog starts all four at 20 % (``Thresholds.mview()``).
 Times are sample times (a landmark sits on a sample).  Velocities are reported in
@@ -180,7 +184,14 @@ def _fix_nan(v: np.ndarray) -> np.ndarray:
 class GestureFinder:
     """Velocity, smoothed velocity and its minima computed once for a signal; :meth:`find` per window."""
 
-    def __init__(self, signal: TrackSignal, thresholds: Thresholds | None = None, smooth: float | None = 0.2):
+    def __init__(self, signal: TrackSignal, thresholds: Thresholds | None = None, smooth: float | None = 0.2,
+                 extremum: str | None = None):
+        if extremum not in (None, "min", "max"):
+            raise ValueError(f"extremum must be 'min', 'max' or None, got {extremum!r}")
+        if extremum is not None and signal.values.shape[1] != 1:
+            raise ValueError(f"extremum applies to one-dimensional signals; {signal.name} has "
+                             f"{signal.values.shape[1]} components")
+        self.extremum = extremum
         self.signal = signal
         self.thresholds = thresholds or Thresholds()
         self.times = np.asarray(signal.times, dtype=np.float64)
@@ -230,43 +241,23 @@ class GestureFinder:
         mh, mt = max(mh, h), min(mt, t)
         minima, fv, v, th = self.minima, self.fv, self.v, self.thresholds
         inside = minima[(minima >= mh) & (minima <= mt)]
+        inside = inside[(inside > minima[0]) & (inside < minima[-1])] if len(minima) else inside
+        max_v = float(fv[h:t + 1].max())
+        if self.extremum is not None:
+            inside = np.asarray([m for m in inside if self._is_extremum(int(m), h, t, max_v)], dtype=np.intp)
         if not len(inside):
-            g.note = "no velocity minimum (constriction) in the window"
+            g.note = "no velocity minimum (constriction) with minima on both sides in the window" + (
+                f" at a {self.extremum}imum of the signal" if self.extremum else "")
             return g
         if anchor is None:  # the deepest valley: between the highest velocity peaks on either side
             seg = fv[h:t + 1]
             left = np.maximum.accumulate(seg)[inside - h]
             right = np.maximum.accumulate(seg[::-1])[::-1][inside - h]
-            pick = inside[int(np.argmax(np.minimum(left, right) - fv[inside]))]
+            maxc = int(inside[int(np.argmax(np.minimum(left, right) - fv[inside]))])
         else:  # MVIEW: the minimum nearest the clicked time
             offs = int(np.clip(np.searchsorted(self.times, float(anchor)), 0, len(self.times) - 1))
-            pick = inside[int(np.argmin(np.abs(inside - offs)))]
-        n = int(np.searchsorted(minima, pick))
-        if n == 0 or n == len(minima) - 1:
-            g.note = "the velocity minimum has no minimum before or after it"
-            return g
-        maxc = int(minima[n])
-        max_v = float(fv[h:t + 1].max())
-        nn = n - 1
-        lo = h
-        while nn >= 0:
-            cand = int(minima[nn])
-            seg = fv[cand:maxc + 1]
-            if seg.max() - seg.min() > th.onset_peak * max_v:
-                lo = cand
-                break
-            nn -= 1
-        lo = max(lo, h)
-        nn = n + 1
-        hi = t
-        while nn < len(minima):
-            cand = int(minima[nn])
-            seg = fv[maxc:cand + 1]
-            if seg.max() - seg.min() > th.offset_peak * max_v:
-                hi = cand
-                break
-            nn += 1
-        hi = min(hi, t)
+            maxc = int(inside[int(np.argmin(np.abs(inside - offs)))])
+        lo, hi = self._limits(maxc, h, t, max_v)
         if not lo < maxc < hi:
             g.note = "the constriction lies at the edge of the window"
             return g
@@ -286,6 +277,34 @@ class GestureFinder:
             found[name] = a + int(k[-1] if last else k[0])
         self._fill(g, {k: found[k] for k in LANDMARKS})
         return g
+
+    def _limits(self, maxc: int, h: int, t: int, max_v: float) -> tuple[int, int]:
+        """Step 3: the nearest minima before / after ``maxc`` whose velocity range exceeds the peak
+        thresholds (else the window's ends), clipped to the window ``[h, t]``."""
+        minima, fv, th = self.minima, self.fv, self.thresholds
+        n = int(np.searchsorted(minima, maxc))
+        lo, hi = h, t
+        for nn in range(n - 1, -1, -1):
+            seg = fv[int(minima[nn]):maxc + 1]
+            if seg.max() - seg.min() > th.onset_peak * max_v:
+                lo = int(minima[nn])
+                break
+        for nn in range(n + 1, len(minima)):
+            seg = fv[maxc:int(minima[nn]) + 1]
+            if seg.max() - seg.min() > th.offset_peak * max_v:
+                hi = int(minima[nn])
+                break
+        return max(lo, h), min(hi, t)
+
+    def _is_extremum(self, m: int, h: int, t: int, max_v: float) -> bool:
+        """Whether the signal at candidate ``m`` is below (``min``) / above (``max``) its values at the two
+        velocity peaks of the gesture around it: a closure of a distance, a raising of a height."""
+        lo, hi = self._limits(m, h, t, max_v)
+        if not lo < m < hi:
+            return False
+        x, v = self.signal.values[:, 0], self.v
+        a, b = x[lo + int(np.argmax(v[lo:m + 1]))], x[m + int(np.argmax(v[m:hi + 1]))]
+        return bool(x[m] < min(a, b)) if self.extremum == "min" else bool(x[m] > max(a, b))
 
     def _fill(self, g: Gesture, idx: dict[str, int]) -> None:
         vals = self.signal.values

@@ -198,7 +198,9 @@ def _measure(src: Path, args: argparse.Namespace, palate: Any, n_inputs: int) ->
     rec_s = smooth(rec, args.filter or None)
     results = []
     for spec in specs:
-        finder = GestureFinder(landmark_signal(rec_s, spec, palate=palate), th, smooth=args.smooth or None)
+        track = landmark_signal(rec_s, spec, palate=palate)
+        finder = GestureFinder(track, th, smooth=args.smooth or None,
+                               extremum=args.extremum if track.values.shape[1] == 1 else None)
         if labels is None:
             gestures = [finder.find(w) for w in args.window]
         else:
@@ -298,6 +300,9 @@ def add_landmarks(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--smooth", type=float, default=0.2, metavar="F",
                    help="Butterworth cutoff (fraction of Nyquist) of the velocity used to find minima "
                         "(default 0.2; 0 = none)")
+    p.add_argument("--extremum", choices=("min", "max"),
+                   help="one-dimensional signals (others ignore it): the constriction is a minimum (e.g. lip aperture UL-LL closing) "
+                        "or a maximum (e.g. T1.z raising) of the signal (default: any velocity minimum)")
     p.add_argument("--csv", metavar="OUT.csv", help="the landmark table")
     p.add_argument("--textgrid", metavar="OUT.TextGrid",
                    help="landmarks as Praat point tiers (with several recordings: a folder)")

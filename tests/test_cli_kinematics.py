@@ -86,10 +86,10 @@ def test_landmarks_from_labels_csv_textgrid_plot(tmp_path, speaker, capsys):
 
 def test_landmarks_in_a_window(tmp_path, speaker):
     out = tmp_path / "w.csv"
-    assert main(["landmarks", str(speaker), "--signal", "T1.z", "--window", "0.5,1.5", "--window", "1.5,2.5",
-                 "--thresholds", "0.2,0.2,0.2,0.2", "--csv", str(out)]) == 0
+    assert main(["landmarks", str(speaker), "--signal", "T1.z", "--signal", "T1.speed", "--window", "0.5,1.5",
+                 "--window", "1.5,2.5", "--thresholds", "0.2,0.2,0.2,0.2", "--extremum", "max", "--csv", str(out)]) == 0
     rows = list(csv.DictReader(out.open()))
-    assert [r["window start (s)"] for r in rows] == ["0.5", "1.5"]
+    assert [r["window start (s)"] for r in rows] == ["0.5", "1.5", "0.5", "1.5"]
     assert "maxc z (mm)" in rows[0]
 
 

@@ -132,6 +132,23 @@ def test_label_tier_batch_tables_and_textgrid(tmp_path):
     assert marks[3][0] == pytest.approx(gestures[0].time["maxc"])
 
 
+def test_extremum_picks_the_closure_not_the_opening():
+    rate = 200.0
+    t = np.arange(0, 2.0, 1 / rate)
+    # lip aperture: 12 mm, fast closing to 2 mm (a /p/), opening to 20 mm (a vowel), closing back to 12 mm;
+    # the widest speed valley is the vowel's plateau, but a closure is a minimum of the aperture
+    d = (12 - _minjerk(t, 0.1, 0.5, 0, 10) + _minjerk(t, 0.5, 0.65, 0, 18) - _minjerk(t, 0.95, 1.15, 0, 8))
+    track = _track(d, rate)
+    anywhere = GestureFinder(track).find((0.05, 1.5))
+    closure = GestureFinder(track, extremum="min").find((0.05, 1.5))
+    assert anywhere.time["maxc"] == pytest.approx(0.8, abs=0.16)  # the opening's plateau
+    assert closure.time["maxc"] == pytest.approx(0.5, abs=1 / rate + 1e-9)
+    assert closure.position["maxc"][0] == pytest.approx(2.0, abs=0.01)
+    assert GestureFinder(track, extremum="max").find((0.05, 1.5)).position["maxc"][0] > 19
+    with pytest.raises(ValueError, match="one-dimensional"):
+        GestureFinder(_track(np.zeros((50, 2)), rate), extremum="min")
+
+
 def test_window_without_a_gesture_says_why():
     finder = GestureFinder(_two_gestures())
     assert "fewer than 5" in finder.find((1.0, 1.01)).note
