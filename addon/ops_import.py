@@ -93,13 +93,13 @@ class _FileImport:
 
 
 class EMA_OT_import_recording(_FileImport, bpy.types.Operator):
-    """Import an EMA recording (EST .ema, Carstens .pos/.amp, NDI Wave .tsv) as animated coil empties"""
+    """Import an EMA recording (EST .ema, Carstens .pos/.amp, NDI Wave .tsv, MVIEW .mat) as animated coil empties"""
 
     bl_idname = "ema.import_recording"
     bl_label = "Import EMA Recording"
     bl_options = frozenset({"REGISTER", "UNDO"})
 
-    filter_glob: StringProperty(default="*.ema;*.pos;*.amp;*.tsv;*.txt", options={"HIDDEN"})
+    filter_glob: StringProperty(default="*.ema;*.pos;*.amp;*.tsv;*.txt;*.mat", options={"HIDDEN"})
     layout: EnumProperty(name="Layout", description="Channel layout of EST_Track files", items=LAYOUTS)
     units: EnumProperty(name="Units", description="Unit of the positions in the file", items=UNITS)
     head_correct: StringProperty(
@@ -186,7 +186,7 @@ class EMA_FH_recording(bpy.types.FileHandler):
     bl_idname = "EMA_FH_recording"
     bl_label = "EMA recording"
     bl_import_operator = "ema.import_recording"
-    bl_file_extensions = ".ema;.pos;.amp;.tsv"
+    bl_file_extensions = ".ema;.pos;.amp;.tsv;.mat"
 
     @classmethod
     def poll_drop(cls, context: bpy.types.Context) -> bool:
@@ -205,7 +205,7 @@ class EMA_FH_bvh(bpy.types.FileHandler):
 
 
 def _menu_import(self: bpy.types.Menu, _context: bpy.types.Context) -> None:
-    self.layout.operator(EMA_OT_import_recording.bl_idname, text="EMA recording (.ema/.pos/.tsv)")
+    self.layout.operator(EMA_OT_import_recording.bl_idname, text="EMA recording (.ema/.pos/.tsv/.mat)")
     self.layout.operator(EMA_OT_import_bvh.bl_idname, text="EMA BVH (.bvh)")
 
 

@@ -173,3 +173,10 @@ def test_ema_rig_builds_a_rig_from_the_fixture(bpy, tmp_path, fixtures_dir):
     out = tmp_path / "x.blend"
     assert main(["build", str(fixtures_dir / "synthetic_mview.mat"), "-o", str(out)]) == 0
     assert out.is_file()
+
+
+@pytest.mark.blender
+def test_blender_import_operator_reads_the_fixture(bpy, installed_extension, fixtures_dir):
+    assert bpy.ops.ema.import_recording(filepath=str(fixtures_dir / "synthetic_mview.mat")) == {"FINISHED"}
+    coll = bpy.context.scene.ema_rig.recording
+    assert coll["ema_recording"]["source"] == "mview-mat" and len(coll["ema_recording"]["coils"]) == 7
