@@ -423,8 +423,8 @@ def write_landmarks_textgrid(path: str | os.PathLike, gestures: Sequence[Gesture
     hi = max([xmax, *all_t]) if all_t else xmax
     if not hi > lo:
         hi = lo + 1e-3
-    lines = ['File type = "ooTextFile"', 'Object class = "TextGrid"', "", f"xmin = {lo!r}", f"xmax = {hi!r}",
-             "tiers? <exists>", f"size = {len(tiers)}", "item []:"]
+    lines = ['File type = "ooTextFile"', 'Object class = "TextGrid"', "", f"xmin = {lo!r}", f"xmax = {hi!r}"]
+    lines += ["tiers? <exists>", f"size = {len(tiers)}", "item []:"] if tiers else ["tiers? <absent>"]
     for i, (signal, tier) in enumerate(tiers.items(), 1):
         lines += [f"    item [{i}]:", '        class = "TextTier"', f"        name = {_tg_text(names.get(signal, signal))}",
                   f"        xmin = {lo!r}", f"        xmax = {hi!r}", f"        points: size = {len(tier)}"]

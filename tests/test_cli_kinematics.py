@@ -131,3 +131,19 @@ def test_landmarks_on_ag501_word_windows(tmp_path, shared_data):
                  "Ch5.speed", "--window", "6.455,7.382", "--window", "15.328,16.315", "--csv", str(out)]) == 0
     rows = list(csv.DictReader(out.open()))
     assert len(rows) == 4 and all(r["maxc (s)"] for r in rows)
+
+
+def test_landmarks_over_a_corpus_find_each_recordings_labels(tmp_path, speaker):
+    corpus = tmp_path / "corpus"
+    (corpus / "b").mkdir(parents=True)
+    for target in (corpus / "a.ema", corpus / "b" / "c.ema"):
+        target.write_bytes(speaker.read_bytes())
+        target.with_suffix(".lab").write_text(speaker.with_suffix(".lab").read_text())
+    (corpus / "lonely.ema").write_bytes(speaker.read_bytes())  # no labels beside it: one error line
+    out, tg = tmp_path / "all.csv", tmp_path / "tg"
+    assert main(["landmarks", str(corpus), "--signal", "T1.speed", "--label-match", "^c$", "--csv", str(out),
+                 "--textgrid", str(tg)]) == 1
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == 12 and {r["source"] for r in rows} == {str(corpus / "a.ema"), str(corpus / "b" / "c.ema")}
+    assert sorted(p.relative_to(tg).as_posix() for p in tg.rglob("*.TextGrid")) == [
+        "a.landmarks.TextGrid", "b/c.landmarks.TextGrid"]

@@ -130,6 +130,8 @@ def test_label_tier_batch_tables_and_textgrid(tmp_path):
     assert len(marks) == 14
     assert [m for _, m in marks[:7]] == [k.upper() for k in LANDMARKS]
     assert marks[3][0] == pytest.approx(gestures[0].time["maxc"])
+    empty = write_landmarks_textgrid(tmp_path / "none.TextGrid", [], xmin=0.0, xmax=3.0)
+    assert read_tiers(empty) == []
 
 
 def test_extremum_picks_the_closure_not_the_opening():
