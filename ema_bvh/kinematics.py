@@ -52,6 +52,7 @@ __all__ = [
     "acceleration",
     "compute_signal",
     "compute_signals",
+    "csv_cell",
     "derivative",
     "distance",
     "jaw_opening",
@@ -373,8 +374,14 @@ def compute_signals(rec: Recording, specs: Sequence[str] | str, *, filter_hz: fl
     return [compute_signal(src, s, palate=palate) for s in parsed]
 
 
-def _fmt(v: float) -> str:
-    return "" if not np.isfinite(v) else f"{v:.6g}"
+def csv_cell(v: object, seconds: bool = False) -> str:
+    """One CSV cell: empty for None/NaN, times to the microsecond, other numbers to 6 digits, text quoted."""
+    if v is None:
+        return ""
+    if isinstance(v, (float, np.floating)):
+        return "" if not np.isfinite(v) else (f"{v:.6f}" if seconds else f"{v:.6g}")
+    text = str(v)
+    return '"' + text.replace('"', '""') + '"' if any(ch in text for ch in ',"\n\r') else text
 
 
 def write_signals_csv(path: str | os.PathLike, rec: Recording, signals: Sequence[Signal]) -> Path:
@@ -383,14 +390,10 @@ def write_signals_csv(path: str | os.PathLike, rec: Recording, signals: Sequence
     for sig in signals:
         cols.extend(sig.columns())
     data = np.column_stack([c[1] for c in cols]) if cols else np.zeros((0, 0))
-    header = ",".join(_csv_field(c[0]) for c in cols)
+    header = ",".join(csv_cell(c[0]) for c in cols)
     p = Path(path)
     with atomic_write(p, "w") as fh:
         fh.write(header + "\n")
         for row in data:
-            fh.write(",".join(_fmt(v) for v in row) + "\n")
+            fh.write(",".join([csv_cell(row[0], seconds=True), *(csv_cell(v) for v in row[1:])]) + "\n")
     return p
-
-
-def _csv_field(text: str) -> str:
-    return '"' + text.replace('"', '""') + '"' if any(ch in text for ch in ',"\n') else text

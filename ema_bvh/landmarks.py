@@ -50,7 +50,16 @@ from typing import Any
 import numpy as np
 
 from ._atomic import atomic_write
-from .kinematics import Palate, SignalSpec, derivative, distance, jaw_opening, palate_distance, parse_signal
+from .kinematics import (
+    Palate,
+    SignalSpec,
+    csv_cell,
+    derivative,
+    distance,
+    jaw_opening,
+    palate_distance,
+    parse_signal,
+)
 from .labels import Label
 from .recording import Recording
 
@@ -379,23 +388,15 @@ def landmark_rows(gestures: Sequence[Gesture]) -> tuple[list[str], list[list[Any
     return header, rows
 
 
-def _cell(v: Any) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, float):
-        return "" if not np.isfinite(v) else f"{v:.6g}"
-    text = str(v)
-    return '"' + text.replace('"', '""') + '"' if any(ch in text for ch in ',"\n\r') else text
-
-
 def write_landmarks_csv(path: str | os.PathLike, gestures: Sequence[Gesture]) -> Path:
     """The landmark table as CSV (one row per gesture; empty cells where nothing was found)."""
     header, rows = landmark_rows(gestures)
     p = Path(path)
     with atomic_write(p, "w") as fh:
-        fh.write(",".join(_cell(h) for h in header) + "\n")
+        fh.write(",".join(csv_cell(h) for h in header) + "\n")
+        seconds = [h.endswith("(s)") for h in header]
         for row in rows:
-            fh.write(",".join(_cell(v) for v in row) + "\n")
+            fh.write(",".join(csv_cell(v, s) for v, s in zip(row, seconds, strict=True)) + "\n")
     return p
 
 

@@ -89,7 +89,7 @@ def test_landmarks_in_a_window(tmp_path, speaker):
     assert main(["landmarks", str(speaker), "--signal", "T1.z", "--signal", "T1.speed", "--window", "0.5,1.5",
                  "--window", "1.5,2.5", "--thresholds", "0.2,0.2,0.2,0.2", "--extremum", "max", "--csv", str(out)]) == 0
     rows = list(csv.DictReader(out.open()))
-    assert [r["window start (s)"] for r in rows] == ["0.5", "1.5", "0.5", "1.5"]
+    assert [float(r["window start (s)"]) for r in rows] == [0.5, 1.5, 0.5, 1.5]
     assert "maxc z (mm)" in rows[0]
 
 

@@ -121,3 +121,11 @@ def test_filter_above_nyquist_is_refused(synthetic):
     rec, _ = synthetic
     with pytest.raises(ValueError, match="Nyquist"):
         compute_signals(rec, "T1.speed", filter_hz=150)
+
+
+def test_csv_cells_keep_times_to_the_microsecond():
+    from ema_rig.ema_bvh.kinematics import csv_cell
+
+    assert csv_cell(3599.995, seconds=True) == "3599.995000"
+    assert csv_cell(123.4567891) == "123.457" and csv_cell(float("nan")) == "" and csv_cell(None) == ""
+    assert csv_cell('a,"b"') == '"a,""b"""'
