@@ -248,9 +248,9 @@ def palate_distance(rec: Recording, coil: str, palate: Palate | np.ndarray) -> n
     if pal.kind == "contour":
         out[ok] = _segment_distance(q, pal.points)
     else:
-        from scipy.spatial import cKDTree
+        from .processing import _scipy
 
-        out[ok] = cKDTree(pal.points).query(q)[0]
+        out[ok] = _scipy("spatial").cKDTree(pal.points).query(q)[0]
     return out
 
 

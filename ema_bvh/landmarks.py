@@ -212,11 +212,12 @@ class GestureFinder:
         if smooth:
             if not 0.0 < smooth < 1.0:
                 raise ValueError(f"smooth must be a fraction of the Nyquist frequency in (0, 1), got {smooth!r}")
-            from scipy.signal import butter, filtfilt
+            from .processing import _scipy
 
-            b, a = butter(3, smooth)
+            signal_mod = _scipy("signal")
+            b, a = signal_mod.butter(3, smooth)
             if len(fv) > 3 * max(len(a), len(b)):
-                fv = filtfilt(b, a, fv)
+                fv = signal_mod.filtfilt(b, a, fv)
         self.fv = fv
         d = np.concatenate(([False], np.diff(fv) > 0))
         self.minima = np.flatnonzero(~d[:-1] & d[1:]) if len(fv) > 1 else np.zeros(0, dtype=np.intp)

@@ -92,8 +92,11 @@ def _describe(value: Any) -> str:
 
 def _scipy_variables(p: Path) -> tuple[list[tuple[str, Any]], list[str]]:
     """``(name, elements | array)`` for every variable in MVIEW layout, and a description of all variables."""
-    from scipy.io import loadmat
-
+    try:
+        from scipy.io import loadmat
+    except ImportError:
+        raise EmaFormatError(p, "reading MATLAB files needs scipy, which Blender does not ship: install it "
+                                "into Blender's Python (python -m pip install scipy) or convert with ema2bvh") from None
     try:
         data = loadmat(str(p), squeeze_me=False, struct_as_record=True, chars_as_strings=True)
     except NotImplementedError as exc:  # scipy's answer to v7.3

@@ -180,3 +180,9 @@ def test_blender_import_operator_reads_the_fixture(bpy, installed_extension, fix
     assert bpy.ops.ema.import_recording(filepath=str(fixtures_dir / "synthetic_mview.mat")) == {"FINISHED"}
     coll = bpy.context.scene.ema_rig.recording
     assert coll["ema_recording"]["source"] == "mview-mat" and len(coll["ema_recording"]["coils"]) == 7
+
+
+def test_without_scipy_a_mat_file_says_so(fixtures_dir, monkeypatch):
+    monkeypatch.setitem(sys.modules, "scipy.io", None)
+    with pytest.raises(EmaFormatError, match="needs scipy"):
+        read_recording(fixtures_dir / "synthetic_mview.mat")
