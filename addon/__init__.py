@@ -19,9 +19,9 @@ CLASSES: tuple[type, ...] = (
     *ops_rig.CLASSES,
     *ops_eval.CLASSES,
     *ops_geometry.CLASSES,
-    *KINEMATICS_OPERATORS,
     *panel.CLASSES,
-    *KINEMATICS_PANELS,
+    *KINEMATICS_OPERATORS,
+    *KINEMATICS_PANELS,  # after panel.CLASSES: its parent panel registers first
 )
 
 
