@@ -33,8 +33,14 @@ from ..ema_bvh.landmarks import (
     landmark_signal,
 )
 from . import keys
-from .blender_coils import _link_action, _write_curve, recording_info
+from .blender_coils import recording_info
 from .blender_labels import add_label_markers, remove_label_markers
+
+try:  # main's blender_anim (animation helpers for Blender 4.2-5.0) took over these blender_coils helpers
+    from .blender_anim import new_channels as _link_action
+    from .blender_anim import write_fcurve as _write_curve
+except ImportError:  # a tree from before blender_anim
+    from .blender_coils import _link_action, _write_curve
 
 __all__ = ["LANDMARK_MARKERS_PROP", "SIGNALS_PROP", "add_landmark_markers", "add_signal_curves", "remove_landmark_markers",
            "remove_signal_curves", "signal_target"]
