@@ -9,6 +9,8 @@ from __future__ import annotations
 import bpy
 
 from . import ops_eval, ops_geometry, ops_import, ops_render, ops_rig, panel, props, props_render, props_rig
+from .ops_kinematics import CLASSES as KINEMATICS_OPERATORS
+from .panel_kinematics import CLASSES as KINEMATICS_PANELS
 
 CLASSES: tuple[type, ...] = (
     *props_rig.CLASSES,
@@ -20,6 +22,8 @@ CLASSES: tuple[type, ...] = (
     *ops_geometry.CLASSES,
     *ops_render.CLASSES,
     *panel.CLASSES,
+    *KINEMATICS_OPERATORS,
+    *KINEMATICS_PANELS,  # after panel.CLASSES: its parent panel registers first
 )
 
 
