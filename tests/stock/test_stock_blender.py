@@ -135,7 +135,7 @@ def test_import_of_a_wrong_file_reports_one_line(scene, tmp_path):
 
 def test_drag_and_drop_takes_every_recording_format(ext):
     extensions = bpy.types.EMA_FH_recording.bl_file_extensions.split(";")
-    assert set(extensions) >= {".ema", ".pos", ".amp", ".tsv", ".txt"}
+    assert set(extensions) >= {".ema", ".pos", ".amp", ".tsv", ".txt", ".mat"}
     assert bpy.types.EMA_FH_bvh.bl_file_extensions == ".bvh"
 
 
@@ -207,6 +207,35 @@ def test_render_into_a_missing_folder_reports_one_line(scene, shared_data, tmp_p
     _import(shared_data / "mocha/fsew0_001_reconstructed_binary.ema")
     scene.ema_rig.render.filepath = str(tmp_path / "no" / "such" / "video.mp4")
     assert "does not exist" in _one_line_error(bpy.ops.ema.render_video)
+
+
+# --------------------------------------------------------------------- kinematics
+def test_signals_and_landmarks_on_mocha(scene, shared_data):
+    _import(shared_data / "mocha/fsew0_001_reconstructed_binary.ema")
+    assert bpy.ops.ema.apply_role_preset(preset="mocha") == {"FINISHED"}
+    assert bpy.ops.ema.build_rig() == {"FINISHED"}
+    assert bpy.ops.ema.add_signals(signals="tt.speed,ul-ll") == {"FINISHED"}
+    before = len(scene.timeline_markers)
+    assert bpy.ops.ema.add_landmarks(signal="tt.speed", source="LABELS",
+                                     labels_path=str(shared_data / "mocha/fsew0_001.lab")) == {"FINISHED"}
+    assert len(scene.timeline_markers) > before
+
+
+def test_mview_mat_imports(scene, ext, tmp_path):
+    """A MATLAB .mat in MVIEW layout, written with the zip's own scipy wheel."""
+    import numpy as np
+    from scipy.io import savemat
+
+    n = 200
+    t = np.arange(n) / 200.0
+    signal = np.stack([np.sin(t * 6), np.cos(t * 6), t], axis=1) * 10
+    data = np.zeros(2, dtype=[("NAME", object), ("SRATE", object), ("SIGNAL", object)])
+    data[0] = ("TT", 200.0, signal)
+    data[1] = ("JAW", 200.0, signal * 0.5)
+    path = tmp_path / "utt.mat"
+    savemat(path, {"utt": data})
+    coll = _import(path)
+    assert {ob["ema_coil"] for ob in coll.all_objects if "ema_coil" in ob} == {"TT", "JAW"}
 
 
 # --------------------------------------------------------------------- geometry
