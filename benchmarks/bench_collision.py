@@ -140,14 +140,52 @@ def fps(bpy, methods: list[str], n_frames: int = 2000) -> None:
     print(f"  no collision again: {play():.0f}")
 
 
+def search(bpy, repeats: int = 5) -> None:
+    """The exact depth of every tongue vertex, by Blender's BVH tree (what the extension runs) and by scipy.
+
+    The build-time step of the collision (which vertices are near and inside the
+    maxilla at the bind pose) and every frame of the penetration measurement
+    make this query; inside Blender it runs on ``mathutils.bvhtree`` (a stock
+    Blender has no scipy), outside it can use the scipy KD-tree search.
+    """
+    from ema_rig.rigging.blender_collision import _bvh_nearest
+    from ema_rig.rigging.blender_parts import mesh_triangles
+    from ema_rig.rigging.collision import MeshDistance
+
+    print("\nexact depth of every tongue vertex (bind pose), median of", repeats, "runs:")
+    print(f"| {'case':<10} | {'points':>7} | {'BVHTree s':>10} | {'scipy s':>10} | {'BVHTree / scipy':>15} | same |")
+    for case in ("ag501", "synthetic"):
+        rig = build_case(bpy, case, collision=False)
+        s = rig.scale
+        tv, _ = mesh_triangles(rig.tongue.data)
+        m = np.array(rig.maxilla.matrix_world.inverted() @ rig.tongue.matrix_world)
+        p = (tv @ m[:3, :3].T + m[:3, 3]) / s
+        xv, xf = mesh_triangles(rig.maxilla.data)
+        times = {"bvh": [], "scipy": []}
+        depth = {}
+        for _ in range(repeats):
+            for kind in ("bvh", "scipy"):
+                md = MeshDistance(xv / s, xf, max_distance_mm=15.0)  # fresh: tree building counts too
+                t0 = time.perf_counter()
+                depth[kind] = md.depth(p, _bvh_nearest(md) if kind == "bvh" else None)
+                times[kind].append(time.perf_counter() - t0)
+        a, b = np.median(times["bvh"]), np.median(times["scipy"])
+        same = np.allclose(depth["bvh"], depth["scipy"], atol=1e-4)
+        print(f"| {case:<10} | {len(p):>7} | {a:>10.3f} | {b:>10.3f} | {a / b:>15.2f} | {same} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", default="all")
     ap.add_argument("--methods", default="project,normal,target,nearest")
     ap.add_argument("--fps", action="store_true", help="also time playback")
+    ap.add_argument("--search", action="store_true", help="only compare the BVHTree and scipy depth searches")
     args = ap.parse_args()
     import bpy
 
+    if args.search:
+        search(bpy)
+        return
     methods = args.methods.split(",")
     cases = (["ag501", "mocha", "synthetic", "ag501-artimate-ply", "mocha-model-blend", "mocha-procedural"]
              if args.case == "all" else args.case.split(","))
