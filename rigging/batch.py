@@ -33,6 +33,10 @@ def script_args(argv: Sequence[str]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``ema-rig`` on :func:`script_args` of ``argv`` (default ``sys.argv``); returns the exit code."""
+    try:  # Blender's start-up puts the extensions' bundled wheels (tqdm, scipy …) on sys.path
+        import bpy  # noqa: F401
+    except ImportError:  # pragma: no cover - the commands that need bpy say so themselves
+        pass
     from .cli import main as cli_main
 
     return cli_main(script_args(sys.argv if argv is None else argv))

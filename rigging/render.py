@@ -436,8 +436,9 @@ def render_recording(source: str | os.PathLike | Recording, out_path: str | os.P
         rec = read_recording(path, layout=layout, units=units)
         rec.meta.setdefault("path", str(path))
     stem = name or (path.stem if path is not None else str(rec.meta.get("name") or "recording"))
-    if audio is None or audio is True:
-        audio = find_companion(path, (".wav",)) if path is not None else None
+    if audio is None or audio is True:  # found next to the file; a Blender built without sound skips it
+        found = bpy.app.build_options.audaspace or audio is True
+        audio = find_companion(path, (".wav",)) if path is not None and found else None
     if labels is None or labels is True:
         labels = find_companion(path, LABEL_SUFFIXES) if path is not None else None
     wav = Path(audio) if audio not in (None, False) else None

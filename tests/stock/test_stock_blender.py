@@ -203,10 +203,37 @@ def test_failed_build_reports_one_line_and_changes_nothing(scene, shared_data, t
     assert "missing.ply" in _one_line_error(bpy.ops.ema.build_rig)
 
 
+def test_evaluate_and_export_into_a_missing_folder_report_one_line(scene, shared_data, tmp_path):
+    _import(shared_data / "mocha/fsew0_001_reconstructed_binary.ema")
+    assert bpy.ops.ema.build_rig() == {"FINISHED"}
+    nowhere = tmp_path / "no" / "such"
+    _one_line_error(bpy.ops.ema.evaluate_rig, filepath=str(nowhere / "eval.json"), plot=True, samples=20)
+    _one_line_error(bpy.ops.ema.export_gltf, filepath=str(nowhere / "rig.glb"), frame_step=20)
+
+
 def test_render_into_a_missing_folder_reports_one_line(scene, shared_data, tmp_path):
     _import(shared_data / "mocha/fsew0_001_reconstructed_binary.ema")
     scene.ema_rig.render.filepath = str(tmp_path / "no" / "such" / "video.mp4")
     assert "does not exist" in _one_line_error(bpy.ops.ema.render_video)
+
+
+def test_headless_batch_render_from_the_installed_extension(ext, shared_data, tmp_path):
+    """``blender -b --python <extension>/rigging/batch.py -- render …``: the same in this bpy-only Python."""
+    import subprocess
+
+    batch = Path(ext.__file__).parent / "rigging" / "batch.py"
+    out = tmp_path / "batch.mp4"
+    cmd = [sys.executable, str(batch), "--", "render", str(shared_data / "mocha/fsew0_001_reconstructed_binary.ema"),
+           "-o", str(out), "--resolution", "64x36", "--fps", "4", "--roles", "mocha"]
+    if not bpy.app.build_options.audaspace:  # the 4.2 bpy module has no sound (Blender 4.2 has)
+        cmd.append("--no-audio")
+    done = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ), timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert out.stat().st_size > 1000
+    bad = subprocess.run([sys.executable, str(batch), "--", "render", str(tmp_path / "missing.ema"), "-o",
+                          str(tmp_path / "x.mp4")], capture_output=True, text=True, env=dict(os.environ), timeout=600)
+    assert bad.returncode == 1 and "Traceback" not in bad.stderr
+    assert [line for line in bad.stderr.splitlines() if line.startswith("ema-rig: error:")]
 
 
 # --------------------------------------------------------------------- kinematics
