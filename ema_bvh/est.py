@@ -304,7 +304,8 @@ def _channel_lines(track: EstTrack) -> list[str]:
 
 
 def write_est(obj: EstTrack | Recording, path: str | os.PathLike, binary: bool = True,
-              channels: Sequence[str] | None = None, byte_order: str = "<") -> None:
+              channels: Sequence[str] | None = None, byte_order: str = "<",
+              time_decimals: int | None = None) -> None:
     """Write an EstTrack or a Recording as an EST track (float32 binary or ASCII).
 
     Binary output has exactly the header of speech_tools' ``save_est_binary_ts``
@@ -314,7 +315,9 @@ def write_est(obj: EstTrack | Recording, path: str | os.PathLike, binary: bool =
     extra features after the channel lines.  A Recording becomes the columns of
     :func:`.layouts.recording_to_columns` (positions in mm), frames where no
     coil is valid get break flag 0, and the ASCII header carries ``units mm``.
-    ``channels`` optionally selects and orders the columns written.
+    ``channels`` optionally selects and orders the columns written.  ``time_decimals``
+    (ASCII only) writes times with that many decimals, e.g. 9 for LSL timestamps
+    (large float64 seconds that ``%f``/``%.9g`` would round to 1-10 µs).
     """
     if byte_order not in ("<", ">"):
         raise ValueError(f"byte_order must be '<' or '>', got {byte_order!r}")
@@ -345,7 +348,7 @@ def write_est(obj: EstTrack | Recording, path: str | os.PathLike, binary: bool =
             "NumAuxChannels 0\n", f"EqualSpace {eq}\n", "BreaksPresent true\n", *lines, *features,
             "EST_Header_End\n"]
     t32 = track.times.astype(np.float32)
-    tfmt = "%f" if np.array_equal(np.round(track.times, 6).astype(np.float32), t32, equal_nan=True) else "%.9g"
+    tfmt = f"%.{int(time_decimals)}f" if time_decimals is not None else "%f" if np.array_equal(np.round(track.times, 6).astype(np.float32), t32, equal_nan=True) else "%.9g"
     row = tfmt + "\t%s \t" + "%.9g " * n_channels + "\n"
     flags = np.where(track.breaks, "0", "1").tolist()
     body = [row % (t, f, *v) for t, f, v in zip(track.times.tolist(), flags, track.values.tolist(), strict=True)]

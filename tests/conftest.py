@@ -113,3 +113,13 @@ def draw_panel(bpy):
         return log
 
     return draw
+
+
+@pytest.fixture(scope="session")
+def lsl_loopback(tmp_path_factory):
+    """LSL resolving on this machine only, set before liblsl first reads its configuration; skips without pylsl."""
+    cfg = tmp_path_factory.mktemp("lsl") / "lsl_api.cfg"
+    cfg.write_text("[multicast]\nResolveScope = machine\n[lab]\nKnownPeers = {127.0.0.1}\n[ports]\nIPv6 = disable\n")
+    os.environ.setdefault("LSLAPICFG", str(cfg))
+    pytest.importorskip("pylsl")
+    return Path(os.environ["LSLAPICFG"])
