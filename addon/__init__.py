@@ -8,7 +8,19 @@ from __future__ import annotations
 
 import bpy
 
-from . import ops_eval, ops_geometry, ops_import, ops_render, ops_rig, panel, props, props_render, props_rig
+from . import (
+    ops_eval,
+    ops_geometry,
+    ops_import,
+    ops_live,
+    ops_render,
+    ops_rig,
+    panel,
+    panel_live,
+    props,
+    props_render,
+    props_rig,
+)
 
 CLASSES: tuple[type, ...] = (
     *props_rig.CLASSES,
@@ -20,6 +32,8 @@ CLASSES: tuple[type, ...] = (
     *ops_geometry.CLASSES,
     *ops_render.CLASSES,
     *panel.CLASSES,
+    *ops_live.CLASSES,
+    *panel_live.CLASSES,
 )
 
 
