@@ -49,15 +49,21 @@ BUNDLED_WHEELS: tuple[tuple[str, str], ...] = (
     ("tzdata", "2026.6"),
     ("trimesh", "5.2.5"),
     ("tqdm", "4.70.2"),
+    ("pylsl", "1.18.6"),
 )
+
+#: Distributions whose ``py3-none-any`` wheel lacks the native library (pylsl's liblsl): only a
+#: platform wheel will do.
+NEEDS_PLATFORM_WHEEL = frozenset({"pylsl"})
 
 #: Blender platform -> the wheel platform tags pip may choose for it (Blender 4.2+: Python 3.11).
 PLATFORMS: dict[str, tuple[str, ...]] = {
     "linux-x64": ("manylinux_2_28_x86_64", "manylinux_2_27_x86_64", "manylinux_2_17_x86_64",
-                  "manylinux2014_x86_64"),
+                  "manylinux2014_x86_64", "manylinux_2_35_x86_64"),  # 2_35: pylsl's only Linux wheel
     "windows-x64": ("win_amd64",),
     "macos-arm64": ("macosx_11_0_arm64", "macosx_12_0_arm64", "macosx_10_9_universal2"),
-    "macos-x64": ("macosx_10_9_x86_64", "macosx_10_13_x86_64", "macosx_10_14_x86_64", "macosx_10_9_universal2"),
+    "macos-x64": ("macosx_10_9_x86_64", "macosx_10_13_x86_64", "macosx_10_14_x86_64", "macosx_10_9_universal2",
+                  "macosx_11_0_universal2"),
 }
 
 #: Never copied into the staging directory (version control, environments, caches, build output).
@@ -140,6 +146,8 @@ def _wheel_fits(filename: str, name: str, version: str, platform_name: str) -> b
     if len(parts) < 5 or _norm(parts[0]) != _norm(name) or parts[1] != version:
         return False
     pythons, abis, plats = (set(t.split(".")) for t in parts[-3:])
+    if _norm(name) in NEEDS_PLATFORM_WHEEL and plats == {"any"}:
+        return False
     py_ok = bool(pythons & set(_PYTHON_TAGS)) or (
         "abi3" in abis and any(re.fullmatch(r"cp3(\d+)", p) and int(p[3:]) <= 11 for p in pythons))
     return py_ok and any(platform_name in wheel_platforms(t) for t in plats)
