@@ -259,3 +259,77 @@ def test_every_panel_draws_empty_imported_and_rigged(scene, ext, shared_data):
     _draw_every_panel(ext)
     assert bpy.ops.ema.build_rig() == {"FINISHED"}
     _draw_every_panel(ext)
+
+
+# --------------------------------------------------------------------- live mode (LSL over loopback)
+@pytest.fixture(scope="session")
+def lsl(ext, tmp_path_factory):
+    """pylsl from the zip's wheel, resolving on this machine only (set before liblsl reads its configuration)."""
+    cfg = tmp_path_factory.mktemp("lsl") / "lsl_api.cfg"
+    cfg.write_text("[multicast]\nResolveScope = machine\n[lab]\nKnownPeers = {127.0.0.1}\n[ports]\nIPv6 = disable\n")
+    os.environ.setdefault("LSLAPICFG", str(cfg))
+    import pylsl
+
+    return pylsl
+
+
+def test_pylsl_comes_from_the_zip_with_its_liblsl(lsl):
+    assert "extensions" in Path(lsl.__file__).parts, lsl.__file__
+    assert lsl.library_version() >= 116
+    assert lsl.local_clock() > 0
+
+
+@pytest.fixture
+def stream(ext, lsl, shared_data):
+    """The extension's own replay (``ema-rig stream``'s library function) in a thread, stopping by itself."""
+    import threading
+    import uuid
+
+    live = importlib.import_module(f"{MODULE}.ema_bvh.live")
+    readers = importlib.import_module(f"{MODULE}.ema_bvh.readers")
+    rec = readers.read_recording(shared_data / "ag501/0021.pos").frames(slice(0, 1500))
+    name = f"ema-rig-stock-{uuid.uuid4().hex[:10]}"
+    stop = threading.Event()
+    thread = threading.Thread(target=live.stream_recording, args=(rec, name),
+                              kwargs={"stop": stop, "wait_for_consumer": 10.0, "speed": 2.0}, daemon=True)
+    thread.start()
+    yield rec, name
+    stop.set()
+    thread.join(15.0)
+    assert not thread.is_alive()
+
+
+def test_live_start_tick_stop_records(scene, ext, stream, tmp_path):
+    import time
+
+    import numpy as np
+
+    rec, name = stream
+    blender_live = importlib.import_module(f"{MODULE}.rigging.blender_live")
+    settings = scene.ema_live
+    settings.stream_name, settings.role_preset, settings.record_path = name, "ag501-reidy", str(tmp_path / "s.est")
+    assert bpy.ops.ema.live_start() == {"FINISHED"}
+    session = blender_live.active_session()
+    _draw_every_panel(ext)
+    for _ in range(3000):  # headless Blender runs no timers: tick as the timer does
+        blender_live.tick()
+        if session.recorder.n_samples >= 1000:
+            break
+        time.sleep(0.002)  # the outlet thread keeps sending meanwhile
+    assert session.shown > 0 and session.latency_ms() is not None
+    coil = session.coils[rec.index("Ch5")]
+    got = session.recorder.recording()
+    k = np.flatnonzero(got.valid[:, rec.index("Ch5")])[-1]
+    assert np.allclose(np.array(coil.location), got.positions[k, rec.index("Ch5")] * 0.001, atol=1e-6)
+    assert bpy.ops.ema.live_stop() == {"FINISHED"}
+    assert coil.animation_data.action is not None
+    back = importlib.import_module(f"{MODULE}.ema_bvh.readers").read_recording(tmp_path / "s.est")
+    m = back.n_frames
+    assert m >= 1000 and back.coils == rec.coils
+    assert np.array_equal(back.valid, rec.valid[:m])
+    assert np.allclose(back.positions[back.valid], rec.positions[:m][rec.valid[:m]], rtol=2e-7, atol=1e-5)
+
+
+def test_live_start_without_a_stream_reports_one_line(scene, ext, lsl):
+    scene.ema_live.stream_name, scene.ema_live.timeout = "no-such-ema-stream", 0.3
+    assert "not found" in _one_line_error(bpy.ops.ema.live_start)
