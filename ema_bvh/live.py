@@ -270,7 +270,7 @@ def stream_recording(rec: Recording, name: str = "ema-rig", *, stream_type: str 
     last sample until ``stop`` is set.  ``wait_for_consumer`` seconds: first
     wait for an inlet (LiveError if none comes), so that nothing is sent into
     the void.  ``on_ready(outlet)`` is called once the outlet exists; after the
-    last sample the outlet stays ``linger`` seconds (or until ``stop``) so that it arrives.
+    last sample (or ``stop``) the outlet stays ``linger`` seconds, so that what was pushed arrives.
     """
     if not (np.isfinite(speed) and speed > 0):
         raise ValueError(f"speed must be a positive factor, got {speed!r}")
@@ -309,7 +309,7 @@ def stream_recording(rec: Recording, name: str = "ema-rig", *, stream_type: str 
             if not loop:
                 break
             lap += 1
-        stop.wait(linger)  # let the last samples reach the receivers before the outlet goes
+        time.sleep(linger)  # let the last samples reach the receivers before the outlet goes, stopped or not
         return pushed
     finally:
         del outlet

@@ -58,6 +58,7 @@ class LiveSession:
     lost_since: float | None = None
     drops: int = 0
     shown: int = 0
+    last_time: float | None = None  # LSL timestamp of the newest sample shown (sender's clock)
     latencies: collections.deque = dataclasses.field(default_factory=lambda: collections.deque(maxlen=_WINDOW))
     _next_retry: float = 0.0
     _last_offset: float = 0.0
@@ -248,7 +249,8 @@ def tick(view_layer: bpy.types.ViewLayer | None = None) -> int:
     _apply(session, block)
     (view_layer or bpy.context.view_layer).update()
     session.shown += 1
-    session.latencies.append(_local_clock() - (float(block.times[-1]) + source.clock_offset))
+    session.last_time = float(block.times[-1])
+    session.latencies.append(_local_clock() - (session.last_time + source.clock_offset))
     return len(block)
 
 
