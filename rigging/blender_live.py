@@ -38,6 +38,8 @@ TICK_S = 0.002
 _WINDOW = 1000
 #: How often a lost stream is looked for again (s).
 _RETRY_S = 1.0
+#: How often the sender-to-local clock offset is refreshed (s).
+_CLOCK_S = 5.0
 
 _SESSION: LiveSession | None = None
 
@@ -61,7 +63,7 @@ class LiveSession:
     last_time: float | None = None  # LSL timestamp of the newest sample shown (sender's clock)
     latencies: collections.deque = dataclasses.field(default_factory=lambda: collections.deque(maxlen=_WINDOW))
     _next_retry: float = 0.0
-    _last_offset: float = 0.0
+    _next_clock: float = 0.0
 
     def latency_ms(self) -> tuple[float, float] | None:
         """(median, 99th percentile) of the recent latencies in ms, None before the first sample."""
@@ -249,6 +251,10 @@ def tick(view_layer: bpy.types.ViewLayer | None = None) -> int:
     _apply(session, block)
     (view_layer or bpy.context.view_layer).update()
     session.shown += 1
+    now = time.monotonic()
+    if now >= session._next_clock:  # LSL keeps estimating in the background: this only reads it
+        session._next_clock = now + _CLOCK_S
+        source.clock_offset_now(timeout=0.0)
     session.last_time = float(block.times[-1])
     session.latencies.append(_local_clock() - (session.last_time + source.clock_offset))
     return len(block)

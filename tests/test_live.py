@@ -241,3 +241,16 @@ def test_live_head_correction_is_the_file_code(shared_data):
 def test_recorder_refuses_a_missing_folder(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         LiveRecorder(tmp_path / "no" / "x.est", ["a"], False, 250.0)
+
+
+def test_ema_rig_record_command(shared_data, tmp_path):
+    from ema_rig.rigging.cli import main
+
+    rec = read_recording(shared_data / "mocha/fsew0_001_reconstructed_binary.ema")
+    name = _name()
+    out = tmp_path / "rec.est"
+    with Outlet(rec, name, speed=4.0):
+        assert main(["record", str(out), "--name", name, "--duration", "1.5", "--timeout", "10"]) == 0
+    back = read_recording(out)
+    assert 0 < back.n_frames <= rec.n_frames and back.coils == rec.coils
+    np.testing.assert_array_equal(back.valid, rec.valid[: back.n_frames])

@@ -103,3 +103,28 @@ def test_live_panel_draws(bpy, live, draw_panel):
     panel = sys.modules[f"{MODULE}.addon.panel_live"].EMA_PT_live
     calls = [c[0] for c in draw_panel(panel)]
     assert "operator" in calls
+
+
+def test_active_recording_is_driven_with_live_head_correction(bpy, live, outlet, shared_data):
+    """Bind on an imported recording: its coils follow the stream, head-corrected onto its configuration."""
+    rec, name = outlet
+    assert bpy.ops.ema.import_recording(filepath=str(shared_data / "ag501/0021.pos")) == {"FINISHED"}
+    assert bpy.ops.ema.apply_role_preset(preset="ag501-reidy") == {"FINISHED"}
+    assert bpy.ops.ema.build_rig() == {"FINISHED"}
+    settings = bpy.context.scene.ema_live
+    settings.stream_name, settings.bind, settings.head_correct = name, "RECORDING", "Ch1,Ch2,Ch6"
+    objects = len(bpy.data.objects)
+    assert bpy.ops.ema.live_start() == {"FINISHED"}
+    session = live.active_session()
+    assert session.collection.name == "EMA 0021" and not session.built
+    assert len(bpy.data.objects) == objects and session.corrector.target is not None
+    for _ in range(2000):
+        if live.tick() and session.shown >= 20:
+            break
+        threading.Event().wait(0.002)
+    refs = [session.coils[rec.index(c)] for c in ("Ch1", "Ch2", "Ch6")]
+    got = np.array([np.array(ob.location) for ob in refs]) / 0.001
+    want = np.array([session.corrector.target[c] for c in ("Ch1", "Ch2", "Ch6")])
+    assert np.abs(got - want).max() < 2.0  # reference coils stay on the reference configuration (mm)
+    done = bpy.ops.ema.live_stop()
+    assert done == {"FINISHED"} and refs[0].animation_data.action is not None
