@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 
 from .cli_build import add_build, add_demo
 from .cli_eval import add_evaluate, add_export
-from .cli_live import add_record, add_stream
+from .cli_live import add_record, add_stream, add_wave_bridge
 from .cli_mesh import add_mesh
 from .cli_render import add_render
 
@@ -59,7 +59,7 @@ def _add_extension(subparsers: argparse._SubParsersAction) -> None:
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_extension, add_build, add_demo]
 SUBCOMMANDS.append(add_render)
 SUBCOMMANDS.extend([add_evaluate, add_export, add_mesh])
-SUBCOMMANDS.extend([add_stream, add_record])
+SUBCOMMANDS.extend([add_stream, add_record, add_wave_bridge])
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,5 +1,6 @@
 """``ema-rig stream`` and ``ema-rig record``: replay a recording as a Lab Streaming Layer outlet, record a stream.
 
+``wave-bridge`` forwards an NDI Wave's real-time output (RTC3D over TCP) to LSL.
 ``stream`` sends any recording at its real rate (``--speed`` times faster,
 ``--loop`` for ever) in the channel layout of :mod:`ema_rig.ema_bvh.live`, so
 that live mode can be tried without a device; ``record`` writes what a stream
@@ -12,7 +13,19 @@ import argparse
 import sys
 import threading
 
-__all__ = ["add_record", "add_stream"]
+__all__ = ["add_record", "add_stream", "add_wave_bridge"]
+
+
+def _until_ctrl_c(run, what: str) -> int:
+    """``run(stop)`` until it returns (print ``what`` with its count) or Ctrl+C sets ``stop``; exit code 0."""
+    stop = threading.Event()
+    try:
+        count = run(stop)
+    except KeyboardInterrupt:
+        stop.set()
+        return 0
+    print(f"{what} {count}", file=sys.stderr)
+    return 0
 
 
 def _stream(args: argparse.Namespace) -> int:
@@ -26,15 +39,9 @@ def _stream(args: argparse.Namespace) -> int:
     name = args.name or str(rec.meta.get("name", "ema-rig"))
     print(f"streaming {args.input}: {rec.n_coils} coils at {rec.sample_rate:g} Hz x {args.speed:g} as LSL stream "
           f"{name!r} (type {args.type}){', looped' if args.loop else ''}; Ctrl+C stops", file=sys.stderr)
-    stop = threading.Event()
-    try:
-        pushed = stream_recording(rec, name, stream_type=args.type, speed=args.speed, loop=args.loop, stop=stop,
-                                  wait_for_consumer=args.wait)
-    except KeyboardInterrupt:
-        stop.set()
-        return 0
-    print(f"sent {pushed} samples", file=sys.stderr)
-    return 0
+    return _until_ctrl_c(lambda stop: stream_recording(rec, name, stream_type=args.type, speed=args.speed,
+                                                       loop=args.loop, stop=stop, wait_for_consumer=args.wait),
+                         "samples sent:")
 
 
 def add_stream(subparsers: argparse._SubParsersAction) -> None:
@@ -94,3 +101,30 @@ def add_record(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the stream (default 5)")
     p.set_defaults(func=_record)
+
+
+def _wave_bridge(args: argparse.Namespace) -> int:
+    from ..ema_bvh.ndi_rt import DEFAULT_PORT, bridge_wave
+
+    host, _, port = args.server.partition(":")
+    try:
+        port_no = int(port) if port else DEFAULT_PORT
+    except ValueError:
+        raise ValueError(f"{args.server}: expected HOST or HOST:PORT") from None
+    coils = [c.strip() for c in args.coils.split(",")] if args.coils else None
+    print(f"forwarding NDI Wave {host}:{port_no} at {args.frequency:g} Hz to LSL stream {args.name!r}; Ctrl+C stops",
+          file=sys.stderr)
+    return _until_ctrl_c(lambda stop: bridge_wave(host, port_no, args.name, frequency=args.frequency, coils=coils,
+                                                  coil_axis=args.coil_axis, stop=stop, max_frames=args.frames),
+                         "frames forwarded:")
+
+
+def add_wave_bridge(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("wave-bridge", help="forward an NDI Wave's real-time output (RTC3D) to an LSL stream")
+    p.add_argument("server", metavar="HOST[:PORT]", help="the Wave's real-time server (port 3030 by default)")
+    p.add_argument("--name", default="NDI Wave", help="LSL stream name (default: NDI Wave)")
+    p.add_argument("--coils", default=None, help="names of the tools in frame order, comma separated (default S0, S1 …)")
+    p.add_argument("--frequency", type=float, default=100.0, help="frame rate asked of the server (default 100 Hz)")
+    p.add_argument("--coil-axis", default="z", choices=("x", "y", "z"), help="sensor axis taken as the coil axis")
+    p.add_argument("--frames", type=int, default=None, help="stop after this many frames")
+    p.set_defaults(func=_wave_bridge)

@@ -177,7 +177,7 @@ def test_ema_rig_stream_command_end_to_end(shared_data, tmp_path):
             proc.kill()
             proc.wait(10)
     assert proc.returncode == 0, err
-    assert f"sent {rec.n_frames} samples" in err
+    assert f"samples sent: {rec.n_frames}" in err
     assert len(got) == rec.n_frames and got.orientations is None
     np.testing.assert_array_equal(got.valid, rec.valid)
     _same(got.positions, rec.positions, rec.valid)
