@@ -11,7 +11,8 @@ animation is untouched.  The rig follows the empties through its hooks and
 constraints; the tick evaluates the view layer, so the latency readout
 (sample timestamp → rig evaluated, in the receiver's clock) covers the rig.
 A lost stream is reported in :attr:`LiveSession.status` and looked for again
-once a second; what was recorded stays.
+once a second; what was recorded stays.  Loading a file or an undo step stops
+live mode first (the recording is written), since they replace its objects.
 """
 
 from __future__ import annotations
@@ -185,7 +186,17 @@ def start_live(scene: bpy.types.Scene | None = None, *, name: str | None = None,
                            recorder=recorder, scale=scale, built=built, detached=detached)
     if timer and not bpy.app.timers.is_registered(_timer):
         bpy.app.timers.register(_timer, first_interval=0.0)
+    for handlers in (bpy.app.handlers.load_pre, bpy.app.handlers.undo_pre, bpy.app.handlers.redo_pre):
+        if _stop_before_change not in handlers:
+            handlers.append(_stop_before_change)
     return _SESSION
+
+
+@bpy.app.handlers.persistent
+def _stop_before_change(*_args: Any) -> None:
+    """A file load or an undo step replaces the objects live mode holds: stop (and save) first."""
+    if _SESSION is not None:
+        stop_live()
 
 
 def _collection_bind(coll: bpy.types.Collection, scene: bpy.types.Scene):
@@ -285,6 +296,9 @@ def stop_live() -> dict[str, Any]:
     _SESSION = None
     if bpy.app.timers.is_registered(_timer):
         bpy.app.timers.unregister(_timer)
+    for handlers in (bpy.app.handlers.load_pre, bpy.app.handlers.undo_pre, bpy.app.handlers.redo_pre):
+        if _stop_before_change in handlers:
+            handlers.remove(_stop_before_change)
     session.source.close()
     _reattach(session.detached)
     path = session.recorder.close() if session.recorder is not None else None

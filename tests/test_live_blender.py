@@ -128,3 +128,16 @@ def test_active_recording_is_driven_with_live_head_correction(bpy, live, outlet,
     assert np.abs(got - want).max() < 2.0  # reference coils stay on the reference configuration (mm)
     done = bpy.ops.ema.live_stop()
     assert done == {"FINISHED"} and refs[0].animation_data.action is not None
+
+
+def test_loading_a_file_stops_live_mode_and_keeps_the_recording(bpy, live, outlet, tmp_path):
+    _, name = outlet
+    settings = bpy.context.scene.ema_live
+    settings.stream_name, settings.role_preset = name, "ag501-reidy"
+    settings.record_path = str(tmp_path / "cut.est")
+    assert bpy.ops.ema.live_start() == {"FINISHED"}
+    for _ in range(50):
+        live.tick()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    assert live.active_session() is None
+    assert (tmp_path / "cut.est").is_file() and not (tmp_path / "cut.est.part").exists()
