@@ -39,7 +39,7 @@ def _add_extension(subparsers: argparse._SubParsersAction) -> None:
     ext = subparsers.add_parser("extension", help="package ema-rig as a Blender extension")
     actions = ext.add_subparsers(dest="action", required=True, metavar="ACTION")
     build = actions.add_parser("build", help="build and validate the extension zip(s), one per platform, "
-                                             "with the wheels Blender lacks (scipy, matplotlib, trimesh, tqdm)")
+                                             "with the wheels Blender lacks (scipy, matplotlib, trimesh, tqdm, pylsl)")
     build.add_argument("-o", "--output-dir", default="dist", help="directory for the zips (default: dist)")
     build.add_argument("--source-dir", default=None,
                        help="package directory to build from (default: the installed ema_rig)")

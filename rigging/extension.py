@@ -6,7 +6,8 @@ The package directory is the extension root (``__init__.py`` with
 else the add-on needs, so the build bundles, as Blender extensions do, the
 wheels of :data:`BUNDLED_WHEELS` (scipy for filtering, gap filling,
 resampling and registration; matplotlib and its dependencies for the
-evaluation plot; trimesh for mesh files; tqdm for batch progress), pinned to
+evaluation plot; trimesh for mesh files; tqdm for batch progress; pylsl, with
+its liblsl, for live mode), pinned to
 exact versions so that a build is reproducible.  Wheels are fetched once per
 platform with ``pip download --only-binary=:all: --platform … --python-version
 3.11`` into a wheel cache and taken from there afterwards, so a second build
