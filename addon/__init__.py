@@ -8,9 +8,21 @@ from __future__ import annotations
 
 import bpy
 
-from . import ops_eval, ops_geometry, ops_import, ops_render, ops_rig, panel, props, props_render, props_rig
-from .ops_kinematics import CLASSES as KINEMATICS_OPERATORS
-from .panel_kinematics import CLASSES as KINEMATICS_PANELS
+from . import (
+    ops_eval,
+    ops_geometry,
+    ops_import,
+    ops_kinematics,
+    ops_live,
+    ops_render,
+    ops_rig,
+    panel,
+    panel_kinematics,
+    panel_live,
+    props,
+    props_render,
+    props_rig,
+)
 
 CLASSES: tuple[type, ...] = (
     *props_rig.CLASSES,
@@ -21,9 +33,11 @@ CLASSES: tuple[type, ...] = (
     *ops_eval.CLASSES,
     *ops_geometry.CLASSES,
     *ops_render.CLASSES,
+    *ops_kinematics.CLASSES,
+    *ops_live.CLASSES,
     *panel.CLASSES,
-    *KINEMATICS_OPERATORS,
-    *KINEMATICS_PANELS,  # after panel.CLASSES: its parent panel registers first
+    *panel_kinematics.CLASSES,  # after panel.CLASSES: their parent panels register first
+    *panel_live.CLASSES,
 )
 
 

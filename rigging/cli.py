@@ -14,6 +14,7 @@ from collections.abc import Callable, Sequence
 from .cli_build import add_build, add_demo
 from .cli_eval import add_evaluate, add_export
 from .cli_kinematics import add_kinematics, add_landmarks
+from .cli_live import add_record, add_stream, add_wave_bridge
 from .cli_mesh import add_mesh
 from .cli_render import add_render
 
@@ -39,7 +40,7 @@ def _add_extension(subparsers: argparse._SubParsersAction) -> None:
     ext = subparsers.add_parser("extension", help="package ema-rig as a Blender extension")
     actions = ext.add_subparsers(dest="action", required=True, metavar="ACTION")
     build = actions.add_parser("build", help="build and validate the extension zip(s), one per platform, "
-                                             "with the wheels Blender lacks (scipy, matplotlib, trimesh, tqdm)")
+                                             "with the wheels Blender lacks (scipy, matplotlib, trimesh, tqdm, pylsl)")
     build.add_argument("-o", "--output-dir", default="dist", help="directory for the zips (default: dist)")
     build.add_argument("--source-dir", default=None,
                        help="package directory to build from (default: the installed ema_rig)")
@@ -60,6 +61,7 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_extensio
 SUBCOMMANDS.append(add_render)
 SUBCOMMANDS.extend([add_evaluate, add_export, add_mesh])
 SUBCOMMANDS.extend([add_kinematics, add_landmarks])
+SUBCOMMANDS.extend([add_stream, add_record, add_wave_bridge])
 
 
 def build_parser() -> argparse.ArgumentParser:
