@@ -15,11 +15,12 @@ axis NDI's coil really lies along is UNVERIFIED.
 from __future__ import annotations
 
 import os
-from pathlib import Path
+from collections import Counter
 from typing import Any
 
 import numpy as np
 
+from ._files import read_input
 from .axes import normalize, quaternion_to_matrix, to_canonical
 from .errors import EmaFormatError
 from .recording import Recording
@@ -91,7 +92,7 @@ def _sensor_names(ids: np.ndarray, lines: list[tuple[int, str]], path: str | os.
             raise EmaFormatError(path, f"sensor group {g + 1}: Id changes from {int(first)} to "
                                  f"{column[differs[0]]:g}", line=lines[differs[0]][0])
         names.append(f"S{int(first)}")
-    dupes = sorted({n for n in names if names.count(n) > 1})
+    dupes = sorted(n for n, k in Counter(names).items() if k > 1)
     if dupes:
         raise EmaFormatError(path, f"sensor Ids occur in more than one column group: {dupes}", line=2)
     return names
@@ -120,10 +121,7 @@ def read_ndi_tsv(
     matrix = np.eye(3) if axes is None else np.asarray(axes, dtype=np.float64)
     if matrix.shape != (3, 3) or not np.isfinite(matrix).all():
         raise ValueError(f"axes must be a finite 3x3 matrix, got shape {matrix.shape}")
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise EmaFormatError(path, f"cannot read file: {exc.strerror or exc}") from None
+    data = read_input(path)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -49,7 +50,7 @@ class Recording:
     def __post_init__(self) -> None:
         self.coils = tuple(str(c) for c in self.coils)
         if len(set(self.coils)) != len(self.coils):
-            dupes = sorted({c for c in self.coils if self.coils.count(c) > 1})
+            dupes = sorted(c for c, k in Counter(self.coils).items() if k > 1)
             raise ValueError(f"coil names must be unique, repeated: {dupes}")
         n_coils = len(self.coils)
 
