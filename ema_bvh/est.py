@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ._atomic import atomic_write
+from ._files import input_error, input_size
+from ._scan import IS_SPACE, nth_true, token_starts
 from .errors import EmaFormatError
 
 if TYPE_CHECKING:
@@ -35,12 +37,15 @@ __all__ = ["EstTrack", "read_est", "read_est_track", "write_est"]
 MAGIC = b"EST_File"
 END = b"EST_Header_End"
 MAX_HEADER = 1 << 20  # bytes; a header without EST_Header_End in this span is an error
+MAX_CHANNELS = 65536  # far above any EMA layout (artk: 86); keeps channel names within bounds
 NATIVE = "<" if sys.byteorder == "little" else ">"
 
 _WS = re.compile(rb"[ \t\r\n\f\v]*")
 _TOKEN = re.compile(rb"[^ \t\r\n\f\v]+")
 _CHANNEL_KEY = re.compile(r"Channel_(\d+)")
 _UINT = re.compile(r"[0-9]{1,18}")  # 18 digits: beyond any file size, below int-parse limits
+#: bytes a plain number token can hold (digits, sign, point, exponent, nan, inf, infinity)
+_NUMBER_BYTES = b"0123456789+-.eEnNaAiIfFtTyY"
 #: header keys the writers produce themselves (never copied as features)
 _STRUCTURAL = {"DataType", "ByteOrder", "NumFrames", "NumChannels", "NumAuxChannels",
                "EqualSpace", "BreaksPresent"}
@@ -142,30 +147,44 @@ def _channel_names(header: dict[str, str], n_channels: int, path: str) -> tuple[
 
 
 def read_est_track(path: str | os.PathLike) -> EstTrack:
-    """Read a binary or ASCII EST track; any malformed input raises :class:`EmaFormatError`."""
+    """Read a binary or ASCII EST track; any malformed input raises :class:`EmaFormatError`.
+
+    Missing files, folders and other non-regular files raise it too.  Memory
+    stays within a small multiple of the file size and time is linear in it.
+    """
     spath = os.fspath(path)
-    with open(spath, "rb") as fh:
-        size = os.fstat(fh.fileno()).st_size
-        head = fh.read(MAX_HEADER + 1)
-        header, offsets, end, n_lines = _parse_header(head, spath)
-        n_frames = _uint(header, offsets, "NumFrames", spath)
-        n_channels = _uint(header, offsets, "NumChannels", spath)
-        if n_channels > max(size, 1) or (n_frames == 0 and n_channels > MAX_HEADER):
-            raise EmaFormatError(path, f"NumChannels {n_channels} is more than a {size}-byte file can hold",
-                                 offset=offsets["NumChannels"])
-        channels = _channel_names(header, n_channels, spath)
-        has_breaks = "BreaksPresent" in header  # presence alone counts (formats.md 1.2)
-        binary = header.get("DataType") == "binary"
-        if binary:
-            bo = header.get("ByteOrder")
-            order = NATIVE if bo is None else ("<" if bo == "01" else ">")
-            times, breaks, values = _read_binary(fh, spath, size, end + 1, n_frames, n_channels,
-                                                 has_breaks, order)
-        else:
-            order = None
-            fh.seek(0)
-            times, breaks, values = _read_ascii(fh.read(), spath, end, n_lines, n_frames, n_channels,
-                                                has_breaks)
+    input_size(spath)  # a regular file, or EmaFormatError
+    try:
+        with open(spath, "rb") as fh:
+            return _read_open_track(fh, spath)
+    except OSError as exc:
+        raise input_error(spath, exc) from None
+
+
+def _read_open_track(fh, spath: str) -> EstTrack:
+    size = os.fstat(fh.fileno()).st_size
+    head = fh.read(MAX_HEADER + 1)
+    header, offsets, end, n_lines = _parse_header(head, spath)
+    n_frames = _uint(header, offsets, "NumFrames", spath)
+    n_channels = _uint(header, offsets, "NumChannels", spath)
+    if n_channels > MAX_CHANNELS:
+        raise EmaFormatError(spath, f"NumChannels {n_channels} is more than any EMA track has (at most "
+                             f"{MAX_CHANNELS})", offset=offsets["NumChannels"])
+    if n_frames and n_channels > size:
+        raise EmaFormatError(spath, f"NumChannels {n_channels} is more than a {size}-byte file can hold",
+                             offset=offsets["NumChannels"])
+    channels = _channel_names(header, n_channels, spath)
+    has_breaks = "BreaksPresent" in header  # presence alone counts (formats.md 1.2)
+    binary = header.get("DataType") == "binary"
+    if binary:
+        bo = header.get("ByteOrder")
+        order = NATIVE if bo is None else ("<" if bo == "01" else ">")
+        times, breaks, values = _read_binary(fh, spath, size, end + 1, n_frames, n_channels,
+                                             has_breaks, order)
+    else:
+        order = None
+        fh.seek(end)
+        times, breaks, values = _read_ascii(fh.read(), spath, n_lines, n_frames, n_channels, has_breaks)
     return EstTrack(times=times, values=values, channels=channels, breaks=breaks, header=header,
                     binary=binary, byte_order=order)
 
@@ -224,47 +243,74 @@ def _read_binary(fh, path: str, size: int, start: int, n_frames: int, n_channels
     return times, breaks, values
 
 
-def _read_ascii(data: bytes, path: str, end: int, n_lines: int, n_frames: int, n_channels: int,
+def _read_ascii(body: bytes, path: str, n_lines: int, n_frames: int, n_channels: int,
                 has_breaks: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Body as a token stream: time, [flag token, '0' = break], channel numbers, per frame."""
-    n_flag = int(has_breaks)
-    stride = 1 + n_flag + n_channels
-    body = data[end:]
-    tokens = body.split()
+    """Body as a token stream: time, [flag token, '0' = break], channel numbers, per frame.
+
+    ``n_lines`` is the number of line ends before the body (for error lines).
+    Tokens are counted and, when the body holds only number characters,
+    parsed in one pass of numpy's C parser; otherwise (a break flag that is a
+    word, or a bad number) token by token, which finds the first bad token.
+    """
+    stride = 1 + int(has_breaks) + n_channels
     expected = n_frames * stride
-    if len(tokens) != expected:
-        if len(tokens) < expected:
+    starts = token_starts(body)
+    n_tokens = int(np.count_nonzero(starts))
+    if n_tokens != expected:
+        if n_tokens < expected:
             line = n_lines + 1 + body.count(b"\n")
-            msg = (f"end of data after {len(tokens)} of {expected} values "
-                   f"({n_frames} frames × {stride})")
+            msg = f"end of data after {n_tokens} of {expected} values ({n_frames} frames × {stride})"
         else:
-            line = _token_line(body, expected, n_lines)
-            msg = f"{len(tokens) - expected} values left over after the last of {n_frames} frames"
+            line = n_lines + 1 + body.count(b"\n", 0, nth_true(starts, expected))
+            msg = f"{n_tokens - expected} values left over after the last of {n_frames} frames"
         raise EmaFormatError(path, msg, line=line)
-    arr = np.array(tokens, dtype=bytes).reshape(n_frames, stride)
-    try:
-        times = arr[:, 0].astype(np.float64)
-        values = arr[:, 1 + n_flag:].astype(np.float64)
-    except ValueError:
-        for k, tok in enumerate(tokens):
-            if n_flag and k % stride == 1:
-                continue
-            try:
-                float(tok)
-            except ValueError:
-                raise EmaFormatError(path, f"expected a number, got {tok[:40]!r} (frame {k // stride})",
-                                     line=_token_line(body, k, n_lines)) from None
-        raise EmaFormatError(path, "unreadable number in the data") from None
-    breaks = arr[:, 1] == b"0" if has_breaks else np.zeros(n_frames, dtype=bool)
-    return times, breaks, values
+    if has_breaks:
+        # ST: exactly the token "0" marks a break ("0.0" does not)
+        exact_zero = starts & (np.frombuffer(body, np.uint8) == ord("0"))
+        exact_zero[:-1] &= IS_SPACE[np.frombuffer(body, np.uint8)[1:]]
+        breaks = exact_zero[starts][1::stride].copy()
+        del exact_zero
+    else:
+        breaks = np.zeros(n_frames, dtype=bool)
+    del starts
+    flat = _parse_numbers(body, expected)
+    if flat is None:
+        flat = _parse_tokens(body, path, n_lines, stride, expected, has_breaks)
+    table = flat.reshape(n_frames, stride)
+    return table[:, 0].copy(), breaks, table[:, 1 + int(has_breaks):].copy()
 
 
-def _token_line(body: bytes, k: int, n_lines: int) -> int:
-    """1-based file line of token ``k`` of the body (error path only)."""
-    for i, m in enumerate(re.finditer(rb"\S+", body)):
-        if i == k:
-            return n_lines + 1 + body.count(b"\n", 0, m.start())
-    return n_lines + 1 + body.count(b"\n")
+def _parse_numbers(body: bytes, expected: int) -> np.ndarray | None:
+    """All tokens as float64 in one C pass, or None unless every token is a plain number."""
+    if expected == 0:
+        return np.zeros(0)
+    if body.translate(None, _NUMBER_BYTES + b" \t\r\n\f\v"):
+        return None  # a byte that no number holds
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy warns (will raise) when it stops at unparsable text
+        try:
+            flat = np.fromstring(body, dtype=np.float64, sep=" ")
+        except (DeprecationWarning, ValueError):
+            return None
+    return flat if flat.size == expected else None
+
+
+def _parse_tokens(body: bytes, path: str, n_lines: int, stride: int, expected: int,
+                  has_breaks: bool) -> np.ndarray:
+    """Token by token (break-flag tokens may be any word, stored as 0): float64 ``(expected,)``."""
+    flat = np.zeros(expected)
+    for k, m in enumerate(_TOKEN.finditer(body)):
+        if has_breaks and k % stride == 1:
+            continue
+        tok = m.group()
+        try:
+            if b"_" in tok:
+                raise ValueError
+            flat[k] = float(tok)
+        except ValueError:
+            raise EmaFormatError(path, f"expected a number, got {tok[:40]!r} (frame {k // stride})",
+                                 line=n_lines + 1 + body.count(b"\n", 0, m.start())) from None
+    return flat
 
 
 # ---------------------------------------------------------------------- writing
@@ -303,18 +349,28 @@ def _channel_lines(track: EstTrack) -> list[str]:
     return [f"Channel_{i} {_check_text(n, 'channel name')}\n" for i, n in enumerate(track.channels)]
 
 
+def _unit_lines(track: EstTrack) -> list[str]:
+    """The track's ``units`` header features (any spelling of the key), as header lines."""
+    return [f"{key} {_check_text(str(value), 'header value')}\n" for key, value in track.header.items()
+            if key.lower() == "units" and _TOKEN.fullmatch(key.encode("utf-8"))]
+
+
 def write_est(obj: EstTrack | Recording, path: str | os.PathLike, binary: bool = True,
               channels: Sequence[str] | None = None, byte_order: str = "<") -> None:
     """Write an EstTrack or a Recording as an EST track (float32 binary or ASCII).
 
-    Binary output has exactly the header of speech_tools' ``save_est_binary_ts``
-    (extra header features are dropped, as ST does); ``byte_order='>'`` writes
-    big-endian data with ``ByteOrder 10``.  ASCII output follows ``save_est_ts``
-    (time ``%f`` when that keeps float32 precision, values ``%.9g``) and keeps
-    extra features after the channel lines.  A Recording becomes the columns of
+    Binary output has the header of speech_tools' ``save_est_binary_ts`` plus,
+    when the track says its unit, one ``units`` feature line after the channel
+    lines (speech_tools keeps unknown keys as features, so ``ch_track`` still
+    reads the file); other extra features are dropped, as ST does.
+    ``byte_order='>'`` writes big-endian data with ``ByteOrder 10``.  ASCII
+    output follows ``save_est_ts`` (time ``%f`` when that keeps float32
+    precision, values ``%.9g``) and keeps extra features after the channel
+    lines.  A Recording becomes the columns of
     :func:`.layouts.recording_to_columns` (positions in mm), frames where no
-    coil is valid get break flag 0, and the ASCII header carries ``units mm``.
-    ``channels`` optionally selects and orders the columns written.
+    coil is valid get break flag 0, and both headers carry ``units mm``, so
+    reading the file back never has to guess the unit.  ``channels``
+    optionally selects and orders the columns written.
     """
     if byte_order not in ("<", ">"):
         raise ValueError(f"byte_order must be '<' or '>', got {byte_order!r}")
@@ -325,7 +381,8 @@ def write_est(obj: EstTrack | Recording, path: str | os.PathLike, binary: bool =
     if binary:
         head = ["EST_File Track\n", "DataType binary\n", f"ByteOrder {'01' if byte_order == '<' else '10'}\n",
                 f"NumFrames {n_frames}\n", f"NumChannels {n_channels}\n", f"EqualSpace {eq}\n",
-                "BreaksPresent true\n", "CommentChar ;\n", "\n", *lines, "EST_Header_End\n"]
+                "BreaksPresent true\n", "CommentChar ;\n", "\n", *lines, *_unit_lines(track),
+                "EST_Header_End\n"]
         rec = np.empty((n_frames, 2 + n_channels), dtype=np.dtype(byte_order + "f4"))
         rec[:, 0] = track.times
         rec[:, 1] = np.where(track.breaks, 0.0, 1.0)

@@ -185,11 +185,14 @@ def test_recording_columns_and_binary_round_trip(tmp_path):
     np.testing.assert_allclose(back.positions[v], rec.positions[v], rtol=1e-6)
     np.testing.assert_allclose(back.orientations[v], rec.orientations[v], atol=1e-6)
     np.testing.assert_allclose(back.extra["rms"], rec.extra["rms"], rtol=1e-6)
-    # without options the mngu0-style names are read in the unit the data range implies (mm here)
+    # the binary header says its unit, so reading needs no options and no guess
     auto = read_est(out)
-    assert auto.meta["units"] == "mm" and auto.meta["units_from"] == "data range"
+    assert auto.meta["units"] == "mm" and auto.meta["units_from"] == "header"
     np.testing.assert_allclose(auto.positions[v], rec.positions[v], rtol=1e-6)
-    # the same coordinates in cm are recognised as cm
+    # a file that says nothing gets the unit its data range implies: mm here, cm for the same values / 10
+    del t.header["units"]
+    assert est_to_recording(t).meta["units_from"] == "data range"
+    assert est_to_recording(t).meta["units"] == "mm"
     t.values[:] = t.values / 10.0
     assert est_to_recording(t).meta["units"] == "cm"
 
@@ -197,8 +200,11 @@ def test_recording_columns_and_binary_round_trip(tmp_path):
 def test_single_coil_binary_reads_back_in_mm(tmp_path):
     """A one-coil file (a palate trace) has no coil distances: a coil that gets 20 units from the origin is in mm."""
     rec = recording(orient=False).select(["coil_0"])
-    write_est(rec, tmp_path / "trace.ema")  # binary: no units in the header, as speech_tools writes it
-    back = read_est(tmp_path / "trace.ema")
+    write_est(rec, tmp_path / "trace.ema")
+    assert read_est(tmp_path / "trace.ema").meta["units_from"] == "header"
+    track = read_est_track(tmp_path / "trace.ema")
+    del track.header["units"]  # as speech_tools writes it: no unit in a binary header
+    back = est_to_recording(track)
     assert back.meta["units"] == "mm" and back.meta["units_from"] == "data range"
     np.testing.assert_allclose(back.positions[rec.valid], rec.positions[rec.valid], rtol=1e-6)
 
