@@ -17,10 +17,12 @@ import math
 import os
 import re
 import warnings
-from pathlib import Path
 
 import numpy as np
 
+from ._files import read_input
+from ._scan import line_at, token_offset
+from .bvh_write import unique_names
 from .errors import EmaFormatError
 from .orientation import BVH_TO_CANONICAL, apply_euler, euler_matrices
 from .recording import Recording
@@ -30,155 +32,232 @@ __all__ = ["read_bvh"]
 _TOKEN = re.compile(rb"\S+")
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf|infinity)", re.I | re.A)
 _INTEGER = re.compile(r"[0-9]{1,18}")
-_CHANNEL = re.compile(r"([xyz])(position|rotation)", re.IGNORECASE)
 _DEG_PER_RAD = 180.0 / math.pi
 
 
-@dataclasses.dataclass
+_CHANNEL_KINDS = {f"{ax}{kind}".encode(): (kind, "xyz".index(ax)) for ax in "xyz"
+                  for kind in ("position", "rotation")}
+_MOTION = re.compile(rb"(?<!\S)MOTION(?!\S)", re.IGNORECASE)
+_NUMBER_B = re.compile(_NUMBER.pattern.encode(), re.I | re.A)
+_MAX_NAME_PARTS = 64
+#: a file may expand to at most this many bytes of arrays per byte of file (plus _MEMORY_FLOOR)
+_MEMORY_FACTOR, _MEMORY_FLOOR = 32, 256 << 20
+
+
+@dataclasses.dataclass(frozen=True)
+class _Channels:
+    """One distinct CHANNELS declaration, shared by every node that declares the same names."""
+
+    names: list[str]  # as written in the file
+    kinds: tuple[tuple[str, int], ...]  # ('position'|'rotation', axis 0/1/2) per channel
+    positions: tuple[tuple[int, int], ...]  # (axis, channel index) of the position channels
+    rotations: tuple[int, ...]  # channel indices of the rotation channels, in file order
+    order: str  # rotation channel letters, e.g. "ZYX"
+
+
+_NO_CHANNELS = _Channels([], (), (), (), "")
+
+
+@dataclasses.dataclass(slots=True)
 class _Node:
     name: str
     parent: int | None
-    line: int
-    offset: np.ndarray | None = None
-    channels: list[str] | None = None  # as written in the file
+    depth: int
+    token: int  # index of the ROOT/JOINT keyword among the header tokens
+    offset: tuple[float, float, float] | None = None
+    spec: _Channels | None = None  # None: no CHANNELS line
     first_col: int = 0
     end_site: np.ndarray | None = None
     children: list[int] = dataclasses.field(default_factory=list)
 
-    def kinds(self) -> list[tuple[str, int]]:
-        """('position'|'rotation', axis 0/1/2) per channel."""
-        out = []
-        for ch in self.channels or []:
-            m = _CHANNEL.fullmatch(ch)
-            out.append((m.group(2).lower(), "xyz".index(m.group(1).lower())))
-        return out
+    @property
+    def channels(self) -> list[str] | None:
+        return None if self.spec is None else self.spec.names
+
+    @property
+    def kinds(self) -> tuple[tuple[str, int], ...]:
+        return () if self.spec is None else self.spec.kinds
+
+    @property
+    def rotation_columns(self) -> list[int]:
+        return [] if self.spec is None else [self.first_col + k for k in self.spec.rotations]
+
+    @property
+    def rotation_order(self) -> str:
+        return "" if self.spec is None else self.spec.order
 
 
 class _Tokens:
-    """Whitespace tokens of the header with byte offsets; line numbers on demand for errors."""
+    """The hierarchy's whitespace tokens (one ``bytes.split``); offsets and lines only for errors."""
 
     def __init__(self, path: str | os.PathLike, data: bytes) -> None:
         self.path, self.data = path, data
-        self._it = _TOKEN.finditer(data)
-        self.end = 0  # byte just after the last token handed out
+        motion = _MOTION.search(data)
+        self.motion = motion.start() if motion else None
+        self.tokens = data[:self.motion].split() if motion else data.split()
+        self.k = 0  # index of the next token
+        self.channel_specs: dict[tuple[bytes, ...], _Channels] = {}
 
-    def line(self, offset: int) -> int:
-        return self.data.count(b"\n", 0, offset) + 1
+    def error_at(self, offset: int, message: str) -> EmaFormatError:
+        return EmaFormatError(self.path, message, line=line_at(self.data, offset), offset=offset)
 
-    def error(self, offset: int, message: str) -> EmaFormatError:
-        return EmaFormatError(self.path, message, line=self.line(offset), offset=offset)
+    def error(self, k: int, message: str) -> EmaFormatError:
+        """An error at header token ``k``."""
+        return self.error_at(token_offset(self.data, k), message)
 
-    def next(self, expected: str) -> tuple[str, int]:
-        m = next(self._it, None)
-        if m is None:
-            raise self.error(len(self.data), f"unexpected end of file, expected {expected}")
-        self.end = m.end()
-        raw = m.group()
+    def next(self, expected: str) -> bytes:
         try:
-            return raw.decode("utf-8"), m.start()
-        except UnicodeDecodeError:
-            return raw.decode("latin-1"), m.start()
+            word = self.tokens[self.k]
+        except IndexError:
+            if self.motion is not None:
+                raise self.error_at(self.motion, f"expected {expected}, found 'MOTION'") from None
+            raise self.error_at(len(self.data), f"unexpected end of file, expected {expected}") from None
+        self.k += 1
+        return word
 
     def number(self, what: str, integer: bool = False) -> float:
-        tok, off = self.next(what)
+        tok = self.next(what)
         if integer:
-            if not _INTEGER.fullmatch(tok):
-                raise self.error(off, f"expected {what} (a non-negative integer), found {tok[:40]!r}")
+            if not _INTEGER.fullmatch(tok.decode("latin-1")):
+                raise self.error(self.k - 1, f"expected {what} (a non-negative integer), found {_show(tok)}")
             return int(tok)
-        if not _NUMBER.fullmatch(tok):
-            raise self.error(off, f"expected {what} (a number), found {tok[:40]!r}")
+        if not _NUMBER_B.fullmatch(tok):
+            raise self.error(self.k - 1, f"expected {what} (a number), found {_show(tok)}")
         value = float(tok)
         if not math.isfinite(value):
-            raise self.error(off, f"{what} must be finite, found {tok!r}")
+            raise self.error(self.k - 1, f"{what} must be finite, found {_show(tok)}")
         return value
 
-    def vector(self, what: str) -> np.ndarray:
-        return np.array([self.number(f"{what} {ax}") for ax in "xyz"])
+    def vector(self, what: str) -> tuple[float, float, float]:
+        k = self.k
+        x, y, z = self.tokens[k:k + 3] if k + 3 <= len(self.tokens) else (b"", b"", b"")
+        if _NUMBER_B.fullmatch(x) and _NUMBER_B.fullmatch(y) and _NUMBER_B.fullmatch(z):
+            v = (float(x), float(y), float(z))
+            if math.isfinite(v[0] + v[1] + v[2]):
+                self.k = k + 3
+                return v
+        # the slow way, for the error message
+        return (self.number(f"{what} x"), self.number(f"{what} y"), self.number(f"{what} z"))
+
+
+def _show(tok: bytes) -> str:
+    """A token for an error message (at most 40 characters)."""
+    return repr(_text(tok[:40]))
+
+
+def _text(tok: bytes) -> str:
+    try:
+        return tok.decode("utf-8")
+    except UnicodeDecodeError:
+        return tok.decode("latin-1")
 
 
 def _parse_hierarchy(tok: _Tokens) -> tuple[list[_Node], int]:
-    """Nodes in declaration order and the total number of motion columns."""
-    word, off = tok.next("HIERARCHY")
-    if word.upper() != "HIERARCHY":
-        raise tok.error(off, f"expected HIERARCHY at the start of a BVH file, found {word[:40]!r}")
+    """Nodes in declaration order (parents before children) and the total number of motion columns."""
+    word = tok.next("HIERARCHY")
+    if word.upper() != b"HIERARCHY":
+        raise tok.error(0, f"expected HIERARCHY at the start of a BVH file, found {_show(word)}")
     nodes: list[_Node] = []
     stack: list[int] = []
     n_cols = 0
 
-    def open_node(parent: int | None, keyword_off: int) -> None:
+    def open_node(parent: int | None, keyword: int) -> None:
         parts = []
         while True:
-            word, off = tok.next("a node name and '{'")
-            if word == "{":
+            word = tok.next("a node name and '{'")
+            if word == b"{":
                 break
-            if word == "}" or len(parts) > 64:
-                raise tok.error(off, "expected '{' after the node name")
-            parts.append(word)
+            if word == b"}" or len(parts) >= _MAX_NAME_PARTS:
+                raise tok.error(tok.k - 1, "expected '{' after the node name")
+            parts.append(_text(word))
         if not parts:
-            raise tok.error(keyword_off, "node without a name")
-        nodes.append(_Node("_".join(parts), parent, tok.line(keyword_off)))
+            raise tok.error(keyword, "node without a name")
+        nodes.append(_Node("_".join(parts), parent, len(stack), keyword))
         if parent is not None:
             nodes[parent].children.append(len(nodes) - 1)
         stack.append(len(nodes) - 1)
 
     while True:
-        word, off = tok.next("ROOT, JOINT, OFFSET, CHANNELS, End Site, '}' or MOTION")
+        if not stack and tok.k == len(tok.tokens) and tok.motion is not None:
+            if not nodes:
+                raise tok.error_at(tok.motion, "MOTION before any ROOT")
+            return nodes, n_cols
+        word = tok.next("ROOT, JOINT, OFFSET, CHANNELS, End Site, '}' or MOTION")
+        at = tok.k - 1
         key = word.upper()
         if not stack:
-            if key == "MOTION":
-                if not nodes:
-                    raise tok.error(off, "MOTION before any ROOT")
-                return nodes, n_cols
-            if key != "ROOT":
-                raise tok.error(off, f"expected ROOT or MOTION, found {word[:40]!r}")
-            open_node(None, off)
+            if key != b"ROOT":
+                raise tok.error(at, f"expected ROOT or MOTION, found {_show(word)}")
+            open_node(None, at)
             continue
         node = nodes[stack[-1]]
-        if key == "OFFSET":
+        if key == b"OFFSET":
             if node.offset is not None:
-                raise tok.error(off, f"second OFFSET in node {node.name!r}")
+                raise tok.error(at, f"second OFFSET in node {node.name!r}")
             node.offset = tok.vector("OFFSET")
-        elif key == "CHANNELS":
-            if node.channels is not None:
-                raise tok.error(off, f"second CHANNELS in node {node.name!r}")
-            count = tok.number("the channel count", integer=True)
-            if count > 6:
-                raise tok.error(off, f"CHANNELS {count}: at most 6 channels are allowed")
-            names = [tok.next("a channel name") for _ in range(count)]
-            for name, noff in names:
-                if not _CHANNEL.fullmatch(name):
-                    raise tok.error(noff, f"unknown channel {name[:40]!r} (expected X/Y/Z position/rotation)")
-            node.channels = [n for n, _ in names]
-            kinds = node.kinds()
-            if len(set(kinds)) != len(kinds):
-                raise tok.error(off, f"repeated channel in node {node.name!r}")
-            n_rot = sum(k == "rotation" for k, _ in kinds)
-            if n_rot not in (0, 3):
-                raise tok.error(off, f"node {node.name!r} has {n_rot} rotation channels; BVH needs 0 or 3")
-            node.first_col = n_cols
-            n_cols += count
-        elif key == "JOINT":
-            open_node(stack[-1], off)
-        elif key == "END":
-            word, woff = tok.next("Site")
-            if word.upper() != "SITE":
-                raise tok.error(woff, f"expected 'End Site', found 'End {word[:40]}'")
-            if node.end_site is not None:
-                raise tok.error(off, f"second End Site in node {node.name!r}")
-            for expected in ("{", "OFFSET"):
-                word, woff = tok.next(f"{expected!r} in End Site")
-                if word.upper() != expected:
-                    raise tok.error(woff, f"expected {expected!r} in End Site, found {word[:40]!r}")
-            node.end_site = tok.vector("End Site OFFSET")
-            word, woff = tok.next("'}' closing End Site")
-            if word != "}":
-                raise tok.error(woff, f"expected '}}' closing End Site, found {word[:40]!r}")
-        elif word == "}":
+        elif key == b"CHANNELS":
+            if node.spec is not None:
+                raise tok.error(at, f"second CHANNELS in node {node.name!r}")
+            n_cols += _parse_channels(tok, node, at, n_cols)
+        elif key == b"JOINT":
+            open_node(stack[-1], at)
+        elif key == b"END":
+            _parse_end_site(tok, node, at)
+        elif word == b"}":
             if node.offset is None:
-                raise tok.error(off, f"node {node.name!r} has no OFFSET")
+                raise tok.error(at, f"node {node.name!r} has no OFFSET")
             stack.pop()
         else:
-            raise tok.error(off, f"unexpected {word[:40]!r} in node {node.name!r}")
+            raise tok.error(at, f"unexpected {_show(word)} in node {node.name!r}")
+
+
+def _parse_channels(tok: _Tokens, node: _Node, at: int, first_col: int) -> int:
+    """``CHANNELS n name…`` of ``node`` (the keyword is token ``at``); returns n."""
+    count = tok.number("the channel count", integer=True)
+    if count > 6:
+        raise tok.error(at, f"CHANNELS {count}: at most 6 channels are allowed")
+    names = tuple(tok.next("a channel name") for _ in range(count))
+    spec = tok.channel_specs.get(names)
+    if spec is None:
+        spec = tok.channel_specs[names] = _channel_spec(tok, names, at, node.name)
+    node.spec, node.first_col = spec, first_col
+    return count
+
+
+def _channel_spec(tok: _Tokens, names: tuple[bytes, ...], at: int, node: str) -> _Channels:
+    """Check a CHANNELS declaration (the keyword is token ``at``; the names end at the current token)."""
+    kinds = []
+    for j, name in enumerate(names):
+        kind = _CHANNEL_KINDS.get(name.lower())
+        if kind is None:
+            raise tok.error(tok.k - len(names) + j,
+                            f"unknown channel {_show(name)} (expected X/Y/Z position/rotation)")
+        kinds.append(kind)
+    if len(set(kinds)) != len(kinds):
+        raise tok.error(at, f"repeated channel in node {node!r}")
+    rotations = tuple(k for k, (kind, _) in enumerate(kinds) if kind == "rotation")
+    if len(rotations) not in (0, 3):
+        raise tok.error(at, f"node {node!r} has {len(rotations)} rotation channels; BVH needs 0 or 3")
+    return _Channels(names=[n.decode("ascii") for n in names], kinds=tuple(kinds),
+                     positions=tuple((ax, k) for k, (kind, ax) in enumerate(kinds) if kind == "position"),
+                     rotations=rotations, order="".join("XYZ"[kinds[k][1]] for k in rotations))
+
+
+def _parse_end_site(tok: _Tokens, node: _Node, at: int) -> None:
+    """``End Site { OFFSET x y z }`` of ``node`` (``End`` is token ``at``)."""
+    word = tok.next("Site")
+    if word.upper() != b"SITE":
+        raise tok.error(tok.k - 1, f"expected 'End Site', found 'End {_text(word[:40])}'")
+    if node.end_site is not None:
+        raise tok.error(at, f"second End Site in node {node.name!r}")
+    for expected in (b"{", b"OFFSET"):
+        word = tok.next(f"{expected.decode()!r} in End Site")
+        if word.upper() != expected:
+            raise tok.error(tok.k - 1, f"expected {expected.decode()!r} in End Site, found {_show(word)}")
+    node.end_site = np.array(tok.vector("End Site OFFSET"))
+    word = tok.next("'}' closing End Site")
+    if word != b"}":
+        raise tok.error(tok.k - 1, f"expected '}}' closing End Site, found {_show(word)}")
 
 
 def _diagnose(path, body: bytes, first_line: int, n_cols: int, frames: int, frames_line: int, why: str):
@@ -212,35 +291,58 @@ def _diagnose(path, body: bytes, first_line: int, n_cols: int, frames: int, fram
     raise EmaFormatError(path, f"could not parse the motion data: {why}", line=first_line)
 
 
-def _rest_direction(nodes: list[_Node], i: int) -> np.ndarray:
-    node = nodes[i]
-    if node.end_site is not None:
-        d = node.end_site
-    elif node.children:
-        d = np.mean([nodes[c].offset for c in node.children], axis=0)
-    else:
-        d = np.zeros(3)
-    length = np.linalg.norm(d)
-    return d / length if length > 0 else np.array([0.0, 1.0, 0.0])
+def _rest_directions(nodes: list[_Node]) -> np.ndarray:
+    """``(N, 3)`` unit rest direction per node: End Site, else the mean child offset, else +Y."""
+    rest = np.zeros((len(nodes), 3))
+    for i, node in enumerate(nodes):
+        if node.end_site is not None:
+            rest[i] = node.end_site
+        elif node.children:
+            rest[i] = np.mean([nodes[c].offset for c in node.children], axis=0)
+    length = np.linalg.norm(rest, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(length > 0, rest / length, np.array([0.0, 1.0, 0.0]))
 
 
 def _motion(path, tok: _Tokens, n_cols: int) -> tuple[np.ndarray, float]:
-    word, off = tok.next("Frames:")
-    if word.lower() != "frames:":
-        raise tok.error(off, f"expected 'Frames:' after MOTION, found {word[:40]!r}")
-    frames_line = tok.line(off)
-    frames = tok.number("the frame count", integer=True)
-    for expected in ("frame", "time:"):
-        word, off = tok.next("'Frame Time:'")
+    """``Frames: n`` and ``Frame Time: t`` after MOTION, then the motion rows as ``(n, n_cols)``."""
+    data = tok.data
+    words = _TOKEN.finditer(data, tok.motion)
+    next(words)  # MOTION itself
+
+    def take(expected: str) -> tuple[bytes, int]:
+        m = next(words, None)
+        if m is None:
+            raise tok.error_at(len(data), f"unexpected end of file, expected {expected}")
+        return m.group(), m.start()
+
+    def number(what: str, integer: bool) -> tuple[float, int]:
+        word, off = take(what)
+        text = word.decode("latin-1")
+        if integer and _INTEGER.fullmatch(text):
+            return int(text), off
+        if not integer and _NUMBER.fullmatch(text) and math.isfinite(float(text)):
+            return float(text), off
+        kind = "a non-negative integer" if integer else "a finite number"
+        raise tok.error_at(off, f"expected {what} ({kind}), found {_show(word)}")
+
+    word, off = take("Frames:")
+    if word.lower() != b"frames:":
+        raise tok.error_at(off, f"expected 'Frames:' after MOTION, found {_show(word)}")
+    frames_line = line_at(data, off)
+    frames, _ = number("the frame count", integer=True)
+    for expected in (b"frame", b"time:"):
+        word, off = take("'Frame Time:'")
         if word.lower() != expected:
-            raise tok.error(off, f"expected 'Frame Time:', found {word[:40]!r}")
-    frame_time = tok.number("the frame time in seconds")
+            raise tok.error_at(off, f"expected 'Frame Time:', found {_show(word)}")
+    frame_time, off = number("the frame time in seconds", integer=False)
     if frame_time <= 0:
-        raise tok.error(off, f"Frame Time must be positive, found {frame_time!r}")
+        raise tok.error_at(off, f"Frame Time must be positive, found {frame_time!r}")
     if n_cols == 0:
-        raise tok.error(off, "the hierarchy declares no motion channels")
-    body = tok.data[tok.end:]
-    first_line = tok.line(tok.end)
+        raise tok.error_at(off, "the hierarchy declares no motion channels")
+    end = _TOKEN.match(data, off).end()
+    body = data[end:]
+    first_line = line_at(data, end)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -254,65 +356,112 @@ def _motion(path, tok: _Tokens, n_cols: int) -> tuple[np.ndarray, float]:
     return values.reshape(frames, n_cols), frame_time
 
 
-def _unique(names: list[str]) -> list[str]:
-    out: list[str] = []
-    for name in names:
-        new, k = name, 0
-        while new in out:
-            k += 1
-            new = f"{name}.{k:03d}"
-        out.append(new)
-    return out
+def _check_expansion(path, n_frames: int, n_nodes: int, file_size: int) -> None:
+    """Refuse hierarchies whose arrays would be out of all proportion to the file (e.g. 10^5 bare nodes)."""
+    need = n_frames * n_nodes * 3 * 8 * 3  # world positions, coil positions and axes, float64
+    if need > _MEMORY_FACTOR * file_size + _MEMORY_FLOOR:
+        raise EmaFormatError(path, f"{n_nodes} nodes over {n_frames} frames would need {need / 2**20:.0f} MB of "
+                             f"arrays for a {file_size}-byte file: the hierarchy declares far more nodes than "
+                             "its motion data moves")
 
 
-def _forward_kinematics(nodes: list[_Node], values: np.ndarray, rotation: str):
-    """World positions (F, 3) and axes (F, 3) per node (BVH axes), whether any rotation channel exists,
-    and the norms of the raw rotation channels (``rotation="normal"``)."""
-    n_frames = values.shape[0]
-    world_pos: list[np.ndarray] = []
-    world_rot: list[np.ndarray | None] = []
-    axes: list[np.ndarray] = []
-    has_rot = False
-    normal_norms: list[np.ndarray] = []
+def _local_positions(nodes: list[_Node], values: np.ndarray) -> np.ndarray:
+    """``(F, N, 3)`` local position per node: the OFFSET, or the position channels (undeclared axes 0)."""
+    local = np.empty((values.shape[0], len(nodes), 3))
+    local[:] = np.array([n.offset for n in nodes], dtype=np.float64).reshape(len(nodes), 3)
+    with_pos, axis, column = [], [], []
     for i, node in enumerate(nodes):
-        kinds = node.kinds()
-        cols = [node.first_col + k for k in range(len(kinds))]
-        local = np.broadcast_to(node.offset, (n_frames, 3))
-        pos_cols = [(ax, c) for (kind, ax), c in zip(kinds, cols, strict=True) if kind == "position"]
-        if pos_cols:
-            local = np.zeros((n_frames, 3))
-            for ax, c in pos_cols:
-                local[:, ax] = values[:, c]
-        rot_cols = [(ax, c) for (kind, ax), c in zip(kinds, cols, strict=True) if kind == "rotation"]
-        order = "".join("XYZ"[ax] for ax, _ in rot_cols)
-        angles = values[:, [c for _, c in rot_cols]] if rot_cols else None
-        has_rot |= bool(rot_cols)
-        parent_rot = world_rot[node.parent] if node.parent is not None else None
-        base = world_pos[node.parent] if node.parent is not None else 0.0
-        world_pos.append(base + (local if parent_rot is None else np.einsum("fij,fj->fi", parent_rot, local)))
-        # In "normal" mode the rotation channels hold axis components, not rotations.
-        rotates = angles is not None and rotation != "normal" and bool(node.children)
-        rot = euler_matrices(order, angles) if rotates else None
-        if parent_rot is not None:
-            rot = parent_rot if rot is None else parent_rot @ rot
-        world_rot.append(rot)
-        rest = _rest_direction(nodes, i)
-        if rotation == "normal" and angles is not None:
-            comp = np.zeros((n_frames, 3))
-            comp[:, [ax for ax, _ in rot_cols]] = angles
-            with np.errstate(invalid="ignore", divide="ignore"):
-                axes.append(comp / np.linalg.norm(comp, axis=-1, keepdims=True))
-            normal_norms.append(np.linalg.norm(comp, axis=-1))
-        elif node.children and rot is not None:
-            axes.append(rot @ rest)
-        elif angles is not None:
-            v = apply_euler(order, angles, rest)
-            axes.append(v if parent_rot is None else np.einsum("fij,fj->fi", parent_rot, v))
+        if node.spec is not None:
+            for ax, k in node.spec.positions:
+                with_pos.append(i)
+                axis.append(ax)
+                column.append(node.first_col + k)
+    if with_pos:
+        local[:, with_pos] = 0.0
+        local[:, with_pos, axis] = values[:, column]
+    return local
+
+
+def _world_rotations(nodes: list[_Node], values: np.ndarray, rotation: str) -> dict[int, np.ndarray]:
+    """``{node: (F, 3, 3)}`` world rotation of every node that some ancestor (or itself) rotates.
+
+    Only nodes with children rotate (a leaf's rotation only turns its own axis);
+    in ``"normal"`` mode rotation channels hold axis components and rotate nothing.
+    """
+    rots: dict[int, np.ndarray] = {}
+    for i, node in enumerate(nodes):
+        parent_rot = rots.get(node.parent) if node.parent is not None else None
+        own = None
+        if node.children and rotation != "normal" and node.rotation_columns:
+            own = euler_matrices(node.rotation_order, values[:, node.rotation_columns])
+        rot = own if parent_rot is None else parent_rot if own is None else parent_rot @ own
+        if rot is not None:
+            rots[i] = rot
+    return rots
+
+
+def _world_positions(nodes: list[_Node], local: np.ndarray, rots: dict[int, np.ndarray]) -> np.ndarray:
+    """World positions ``(F, N, 3)``, computed in place of ``local`` level by level from the roots."""
+    levels: dict[int, list[int]] = {}
+    for i, node in enumerate(nodes):
+        if node.parent is not None:
+            levels.setdefault(node.depth, []).append(i)
+    for depth in sorted(levels):
+        plain = [i for i in levels[depth] if nodes[i].parent not in rots]
+        if plain:
+            local[:, plain] += local[:, [nodes[i].parent for i in plain]]
+        for i in levels[depth]:
+            p = nodes[i].parent
+            if p in rots:
+                local[:, i] = local[:, p] + np.einsum("fij,fj->fi", rots[p], local[:, i])
+    return local
+
+
+def _coil_axes(nodes: list[_Node], coils: list[int], values: np.ndarray, rots: dict[int, np.ndarray],
+               rotation: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(F, C, 3)`` coil axis per coil (BVH axes) and, in ``"normal"`` mode, the norms of the raw channels.
+
+    The axis is the node's world rotation applied to its rest direction; in
+    ``"normal"`` mode the normalised rotation channels themselves.
+    """
+    rest = _rest_directions(nodes)
+    out = np.empty((values.shape[0], len(coils), 3))
+    normal, plain = [], []
+    by_order: dict[str, list[tuple[int, int]]] = {}
+    for j, i in enumerate(coils):
+        node = nodes[i]
+        parent_rot = rots.get(node.parent) if node.parent is not None else None
+        if rotation == "normal" and node.rotation_columns:
+            normal.append((j, i))
+        elif node.children and i in rots:
+            out[:, j] = rots[i] @ rest[i]
+        elif node.rotation_columns and parent_rot is None:
+            by_order.setdefault(node.rotation_order, []).append((j, i))
+        elif node.rotation_columns:
+            v = apply_euler(node.rotation_order, values[:, node.rotation_columns], rest[i])
+            out[:, j] = np.einsum("fij,fj->fi", parent_rot, v)
         elif parent_rot is not None:
-            axes.append(parent_rot @ rest)
+            out[:, j] = parent_rot @ rest[i]
         else:
-            axes.append(np.broadcast_to(rest, (n_frames, 3)))
-    return world_pos, axes, has_rot, normal_norms
+            plain.append((j, i))
+    for order, group in by_order.items():
+        js, idx = [j for j, _ in group], [i for _, i in group]
+        angles = values[:, [nodes[i].rotation_columns for i in idx]]  # (F, k, 3)
+        out[:, js] = apply_euler(order, angles, rest[idx])
+    if plain:
+        out[:, [j for j, _ in plain]] = rest[[i for _, i in plain]]
+    norms = None
+    if normal:
+        comp = np.zeros((values.shape[0], len(normal), 3))
+        for g, (_, i) in enumerate(normal):
+            node = nodes[i]
+            for k, (kind, ax) in enumerate(node.kinds):
+                if kind == "rotation":
+                    comp[:, g, ax] = values[:, node.first_col + k]
+        norms = np.linalg.norm(comp, axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[:, [j for j, _ in normal]] = comp / norms[..., None]
+    return out, norms
 
 
 def read_bvh(
@@ -325,27 +474,35 @@ def read_bvh(
     mngu0-derived files).  ``rotation``: ``"euler"`` (rotation channels are Euler
     degrees; axis = R · rest direction), ``"normal"`` (rotation channels hold the
     axis components, optionally × 180/π, detected by their norm) or ``"none"``.
+    Any malformed file (and a missing one) raises :class:`EmaFormatError`; time
+    and memory are linear in the file size.
     """
     if up not in ("y", "z"):
         raise ValueError(f"up must be 'y' or 'z', got {up!r}")
     if rotation not in ("euler", "normal", "none"):
         raise ValueError(f"rotation must be 'euler', 'normal' or 'none', got {rotation!r}")
-    data = Path(path).read_bytes()
+    data = read_input(path)
     tok = _Tokens(path, data)
     nodes, n_cols = _parse_hierarchy(tok)
     values, frame_time = _motion(path, tok, n_cols)
     n_frames = values.shape[0]
-    world_pos, axes, has_rot, normal_norms = _forward_kinematics(nodes, values, rotation)
+    _check_expansion(path, n_frames, len(nodes), len(data))
+    rots = _world_rotations(nodes, values, rotation)
+    world = _world_positions(nodes, _local_positions(nodes, values), rots)
 
     coils = [i for i, n in enumerate(nodes) if not (n.parent is None and not n.channels and n.children)]
     if not coils:
         raise EmaFormatError(path, "the hierarchy holds no node that could be a coil", line=1)
     axis_map = BVH_TO_CANONICAL if up == "y" else np.eye(3)
-    positions = np.stack([world_pos[i] for i in coils], axis=1) @ axis_map.T * float(scale)
-    orientations = None
+    coil_world = world if len(coils) == len(nodes) else world[:, coils]
+    positions = coil_world @ (axis_map.T * float(scale))
+    del world, coil_world
+    has_rot = any(n.rotation_columns for n in nodes)
+    orientations = normal_norms = None
     if has_rot and rotation != "none":
-        orientations = np.stack([axes[i] for i in coils], axis=1) @ axis_map.T
-    names = _unique([nodes[i].name for i in coils])
+        axes, normal_norms = _coil_axes(nodes, coils, values, rots, rotation)
+        orientations = axes @ axis_map.T
+    names = unique_names([nodes[i].name for i in coils])
     roots = [n for n in nodes if n.parent is None]
     if all(not n.children for n in roots):
         layout = "multi_root"
@@ -362,9 +519,9 @@ def read_bvh(
         "scale": float(scale),
         "rotation": rotation,
     }
-    if normal_norms:
+    if normal_norms is not None:
         # Components × 180/π (unitless values written "as degrees", Example2.bvh) or plain unit vectors.
-        median = float(np.median(np.concatenate(normal_norms))) if n_frames else 1.0
+        median = float(np.median(normal_norms)) if n_frames else 1.0
         meta["normal_scale"] = _DEG_PER_RAD if abs(median / _DEG_PER_RAD - 1.0) < 0.2 else 1.0
     try:
         return Recording(
@@ -377,5 +534,5 @@ def read_bvh(
             source="bvh",
             meta=meta,
         )
-    except ValueError as exc:
+    except (ValueError, OverflowError, ZeroDivisionError) as exc:
         raise EmaFormatError(path, f"the file does not describe a valid recording: {exc}") from None

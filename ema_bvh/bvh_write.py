@@ -29,7 +29,7 @@ from .axes import normalize
 from .orientation import CANONICAL_TO_BVH, axis_to_euler, choose_pole, pole_channels, sign_continuous
 from .recording import Recording
 
-__all__ = ["BvhWriteReport", "write_bvh"]
+__all__ = ["BvhWriteReport", "unique_names", "write_bvh"]
 
 _ROTATION_MODES = ("euler", "normal", "none")
 _POLES = {"auto": None, "x": 0, "y": 2, "z": 1}  # canonical axis name → BVH axis index
@@ -117,16 +117,31 @@ def _format_block(values: np.ndarray, decimals: list[int]) -> bytes:
 
 
 # ----------------------------------------------------------------- preparation
+def unique_names(names: list[str]) -> list[str]:
+    """``names`` with repeats renamed ``name.001``, ``name.002`` … (Blender's style); linear time.
+
+    The first occurrence keeps its name; a suffix already taken (by an earlier
+    name) is skipped.
+    """
+    out: list[str] = []
+    used: set[str] = set()
+    last: dict[str, int] = {}  # suffixes 1 … last[name] of name are taken
+    for name in names:
+        new = name
+        if new in used:
+            k = last.get(name, 0)
+            while new in used:
+                k += 1
+                new = f"{name}.{k:03d}"
+            last[name] = k
+        used.add(new)
+        out.append(new)
+    return out
+
+
 def _file_names(coils: tuple[str, ...]) -> list[str]:
-    names: list[str] = []
-    for i, coil in enumerate(coils):
-        base = re.sub(r"[\s{}]+", "_", coil.strip()) or f"coil{i}"
-        name, k = base, 0
-        while name in names:
-            k += 1
-            name = f"{base}.{k:03d}"
-        names.append(name)
-    return names
+    """Coil names as BVH node names: whitespace and braces replaced, repeats made unique."""
+    return unique_names([re.sub(r"[\s{}]+", "_", coil.strip()) or f"coil{i}" for i, coil in enumerate(coils)])
 
 
 def _hold(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -151,8 +166,8 @@ def _header(names, offsets, channels, end_sites, single_root, n_frames, frame_ti
     lines = ["HIERARCHY"]
     indent = ""
     if single_root:
-        dummy, k = "__0", 0
-        while dummy in names:
+        dummy, k, taken = "__0", 0, set(names)
+        while dummy in taken:
             k += 1
             dummy = f"__{k}"
         lines += [f"ROOT {dummy}", "{", "\tOFFSET 0 0 0", "\tCHANNELS 0"]
