@@ -12,15 +12,16 @@ Coils are named ``Ch1`` … ``ChN`` after their 1-based Sensin socket.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import re
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ._atomic import atomic_write
+from ._files import read_input
 from .axes import CARSTENS_TO_CANONICAL, axis_to_phi_theta, phi_theta_to_axis, to_canonical
 from .errors import EmaFormatError
 from .recording import Recording
@@ -34,6 +35,14 @@ _MAGIC = b"AG50xDATA_V"
 _FIELDS = ("x", "y", "z", "phi", "theta", "rms", "extra")
 _AG500_CHANNELS, _AG500_RATE, _AG500_TRANSMITTERS, _AG50X_TRANSMITTERS = 12, 200.0, 6, 9
 _MAX_CHANNELS = 4096  # far above any real device; stops absurd headers before allocation
+_RATE_RANGE = (0.01, 1e6)  # Hz; real devices record at 100 … 1250 Hz
+#: What an articulograph can write: coordinates within 1 m of the centre (the AG500 transmitters
+#: sit 337.5 mm out), |phi| <= 360 and |theta| <= 180 degrees, rms >= 0.  A headerless file is
+#: recognised as AG500 only by its values, so read_recording() checks them (see ag500_implausible).
+AG500_REACH_MM = 1000.0
+_ANGLE_LIMITS = {"phi": 360.0, "theta": 180.0}
+#: Largest plausible |amplitude| in an AG500 .amp (normalised: 1 at the centre; about 80 at 250 mm).
+AG500_MAX_AMPLITUDE = 1000.0
 
 
 @dataclasses.dataclass
@@ -44,13 +53,6 @@ class _Header:
     sample_rate: float
     fields: dict[str, str]
     key_lines: dict[str, int]  # header key -> 1-based line number
-
-
-def _read_bytes(path: PathLike) -> bytes:
-    try:
-        return Path(path).read_bytes()
-    except OSError as exc:
-        raise EmaFormatError(path, f"cannot read file: {exc.strerror or exc}") from None
 
 
 def _parse_header(data: bytes, path: PathLike) -> _Header:
@@ -79,24 +81,28 @@ def _parse_header(data: bytes, path: PathLike) -> _Header:
             key, value = line.split("=", 1)
             fields[key.strip()] = value.strip()
             key_lines[key.strip()] = number
-    n_channels = _header_number(fields, key_lines, "NumberOfChannels", path, integer=True)
-    if n_channels > _MAX_CHANNELS:
-        raise EmaFormatError(path, f"NumberOfChannels={n_channels} is implausible", line=key_lines["NumberOfChannels"])
-    rate = _header_number(fields, key_lines, "SamplingFrequencyHz", path, integer=False)
+    n_channels = _header_number(fields, key_lines, "NumberOfChannels", path, integer=True, limit=_MAX_CHANNELS)
+    rate = _header_number(fields, key_lines, "SamplingFrequencyHz", path, integer=False, limit=_RATE_RANGE[1])
     return _Header(first, size, int(n_channels), float(rate), fields, key_lines)
 
 
-def _header_number(fields: dict, key_lines: dict, key: str, path: PathLike, *, integer: bool) -> float:
+def _header_number(fields: dict, key_lines: dict, key: str, path: PathLike, *, integer: bool,
+                   limit: float) -> float:
+    """A positive header number no larger than ``limit`` (rates at least 0.01 Hz); else EmaFormatError."""
     if key not in fields:
         raise EmaFormatError(path, f"header has no {key}= line", line=3)
     text, line = fields[key], key_lines[key]
-    try:
-        value = int(text) if integer else float(text)
-    except ValueError:
-        value = -1
-    if not (np.isfinite(value) and value > 0):
-        kind = "a positive integer" if integer else "a positive number of Hz"
-        raise EmaFormatError(path, f"{key} must be {kind}, got {text!r}", line=line)
+    low = 1 if integer else _RATE_RANGE[0]
+    if integer:
+        value = int(text) if re.fullmatch(r"[0-9]{1,12}", text) else -1
+    else:
+        try:
+            value = float(text)
+        except ValueError:
+            value = -1.0
+    if not (math.isfinite(value) and low <= value <= limit):
+        kind = f"a positive integer up to {limit:g}" if integer else f"a number of Hz from {low:g} to {limit:g}"
+        raise EmaFormatError(path, f"{key} must be {kind}, got {text[:40]!r}", line=line)
     return value
 
 
@@ -118,6 +124,64 @@ def _frames(data: bytes, header: _Header, values_per_channel: int, path: PathLik
     flat = np.frombuffer(data, dtype="<f4", count=n_frames * frame_bytes // 4, offset=header.size)
     with np.errstate(invalid="ignore"):  # signalling NaNs in garbage files
         return flat.astype(np.float64).reshape(n_frames, header.n_channels, values_per_channel)
+
+
+def ag500_implausible(values: np.ndarray, offset: int = 0) -> tuple[str, int] | None:
+    """Why headerless AG500 position frames are not an articulograph's output, or None if they could be.
+
+    ``values`` holds float32 frames ``(F, 12, 7)`` read from byte ``offset``.  A
+    sample (one channel in one frame) with NaN in x … rms is missing, which is
+    allowed; every other sample must have coordinates within
+    :data:`AG500_REACH_MM`, |phi| <= 360, |theta| <= 180 and rms >= 0.  Returns
+    (what is wrong, byte offset of the first bad value).
+    """
+    fields = values[..., :6]
+    with np.errstate(invalid="ignore"):
+        missing = np.isnan(fields).any(axis=-1)
+        ok = np.empty(fields.shape, dtype=bool)
+        ok[..., :3] = np.abs(fields[..., :3]) <= AG500_REACH_MM
+        ok[..., 3] = np.abs(fields[..., 3]) <= _ANGLE_LIMITS["phi"]
+        ok[..., 4] = np.abs(fields[..., 4]) <= _ANGLE_LIMITS["theta"]
+        ok[..., 5] = fields[..., 5] >= 0
+    bad = ~ok & ~missing[..., None]
+    if not bad.any():
+        return None
+    flat = int(np.flatnonzero(bad)[0])
+    frame, rest = divmod(flat, fields.shape[1] * 6)
+    channel, k = divmod(rest, 6)
+    value, name = float(fields[frame, channel, k]), _FIELDS[k]
+    limit = {"phi": "|phi| <= 360 degrees", "theta": "|theta| <= 180 degrees", "rms": "rms >= 0"}.get(
+        name, f"within {AG500_REACH_MM:g} mm of the centre")
+    why = (f"frame {frame}, channel Ch{channel + 1}: {name} = {value:.6g}, but an articulograph writes {limit}")
+    return why, offset + ((frame * fields.shape[1] + channel) * 7 + k) * 4
+
+
+def amplitudes_implausible(values: np.ndarray, offset: int = 0) -> tuple[str, int] | None:
+    """Why headerless AG500 amplitude frames ``(F, 12, 6)`` cannot be measured ones, or None.
+
+    NaN (a dropped sample) is allowed; every other value must be finite with
+    |amplitude| <= :data:`AG500_MAX_AMPLITUDE`.
+    """
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(values) <= AG500_MAX_AMPLITUDE) & ~np.isnan(values)
+    if not bad.any():
+        return None
+    flat = int(np.flatnonzero(bad)[0])
+    frame, rest = divmod(flat, values.shape[1] * values.shape[2])
+    channel, k = divmod(rest, values.shape[2])
+    why = (f"frame {frame}, channel Ch{channel + 1}, transmitter {k + 1}: amplitude "
+           f"{float(values[frame, channel, k]):.6g}, but a coil gives |amplitude| <= {AG500_MAX_AMPLITUDE:g}")
+    return why, offset + 4 * flat
+
+
+def _refuse_implausible(path: PathLike, found: tuple[str, int] | None, raw: np.ndarray, what: str) -> None:
+    """Raise "not a recognised EMA file" when ``found`` names a bad value or ``raw`` holds no sample."""
+    if found is None and not np.any((raw != 0) & ~np.isnan(raw)):
+        found = ("every value is zero or NaN: there is no recorded sample", 0)
+    if found is not None:
+        why, offset = found
+        raise EmaFormatError(path, f"not a recognised EMA file: as a headerless AG500 {what} (the only "
+                             f"format a file without header can be), {why}", offset=offset)
 
 
 def _coil_names(n: int, channel_names: ChannelNames) -> list[str]:
@@ -144,6 +208,7 @@ def _to_recording(
     channel_names: ChannelNames,
     rms_max: float | None,
     drop_inactive: bool,
+    path: PathLike,
 ) -> Recording:
     """Raw Carstens samples ``(F, C, 7)`` → canonical :class:`Recording` (shared by all readers)."""
     n_frames, n_ch, _ = raw.shape
@@ -170,16 +235,11 @@ def _to_recording(
     )
     if drop_inactive:
         meta["dropped_channels"] = [f"Ch{i + 1}" for i in np.flatnonzero(np.isin(np.arange(n_ch), keep, invert=True))]
-    return Recording(
-        coils=tuple(names),
-        times=np.arange(n_frames) / rate,
-        positions=positions,
-        orientations=axes_,
-        valid=valid,
-        sample_rate=rate,
-        source=source,
-        meta=meta,
-    )
+    try:
+        return Recording(coils=tuple(names), times=np.arange(n_frames) / rate, positions=positions,
+                         orientations=axes_, valid=valid, sample_rate=rate, source=source, meta=meta)
+    except ValueError as exc:  # e.g. channel names that repeat
+        raise EmaFormatError(path, f"the file does not describe a valid recording: {exc}") from None
 
 
 def _header_meta(header: _Header) -> dict[str, Any]:
@@ -192,6 +252,7 @@ def read_pos(
     channel_names: ChannelNames = None,
     rms_max: float | None = None,
     drop_inactive: bool = False,
+    check_values: bool = False,
 ) -> Recording:
     """Read an AG500 (headerless) or AG50x V001–V003 ``.pos`` file; positions mm, canonical axes.
 
@@ -199,9 +260,12 @@ def read_pos(
     Recording as all-invalid coils listed in ``meta["inactive_channels"]`` so that
     socket numbering is stable; ``drop_inactive=True`` removes them instead.
     ``rms_max`` marks samples whose fit rms exceeds it as invalid.  Raw phi/theta,
-    rms and extra are kept in ``meta["extra"]``.
+    rms and extra are kept in ``meta["extra"]``.  ``check_values=True`` refuses a
+    headerless file whose values no articulograph writes (:func:`ag500_implausible`)
+    or that holds only zeros and NaN: a file without header is AG500 only by its
+    values, so :func:`~.readers.read_recording` sets it.
     """
-    data = _read_bytes(path)
+    data = read_input(path)
     header = _parse_header(data, path)
     if "Calf_Channel_0" in header.fields:
         raise EmaFormatError(
@@ -209,9 +273,11 @@ def read_pos(
             line=header.key_lines["Calf_Channel_0"],
         )
     raw = _frames(data, header, 7, path, "position")
+    if check_values and header.size == 0:
+        _refuse_implausible(path, ag500_implausible(raw), raw, ".pos")
     source = "carstens-ag500-pos" if header.size == 0 else "carstens-ag50x-pos"
     return _to_recording(raw, header.sample_rate, source=source, meta=_header_meta(header),
-                         channel_names=channel_names, rms_max=rms_max, drop_inactive=drop_inactive)
+                         channel_names=channel_names, rms_max=rms_max, drop_inactive=drop_inactive, path=path)
 
 
 @dataclasses.dataclass
@@ -234,9 +300,13 @@ class Amplitudes:
         return int(self.amps.shape[1])
 
 
-def read_amplitudes(path: PathLike) -> Amplitudes:
-    """Read an AG500 (headerless, 12 × 6 float32 per sample) or AG50x (header, C × 9) ``.amp`` file."""
-    data = _read_bytes(path)
+def read_amplitudes(path: PathLike, *, check_values: bool = False) -> Amplitudes:
+    """Read an AG500 (headerless, 12 × 6 float32 per sample) or AG50x (header, C × 9) ``.amp`` file.
+
+    ``check_values=True`` refuses a headerless file whose values no coil gives
+    (:func:`amplitudes_implausible`) or that holds only zeros and NaN.
+    """
+    data = read_input(path)
     header = _parse_header(data, path)
     n_tx = _AG500_TRANSMITTERS if header.size == 0 else _AG50X_TRANSMITTERS
     calibration = None
@@ -249,6 +319,8 @@ def read_amplitudes(path: PathLike) -> Amplitudes:
             if match:
                 calibration[_calf_channel(key, value, header, n_tx, path)] = value.strip()[1:-1].split()
     amps = _frames(data, header, n_tx, path, "amplitude")
+    if check_values and header.size == 0:
+        _refuse_implausible(path, amplitudes_implausible(amps), amps, ".amp")
     return Amplitudes(
         amps=amps, sample_rate=header.sample_rate, n_transmitters=n_tx, calibration=calibration,
         header=dict(header.fields), source="carstens-ag500-amp" if header.size == 0 else "carstens-ag50x-amp",
@@ -364,7 +436,7 @@ def read_carstens_text(
     otherwise 200 Hz for 12 channels (AG500) and 250 Hz for any other count (AG50x
     default).  The conversion to canonical axes is that of :func:`read_pos`.
     """
-    data = _read_bytes(path)
+    data = read_input(path)
     try:
         text = data.decode("ascii")
     except UnicodeDecodeError as exc:
@@ -402,14 +474,14 @@ def read_carstens_text(
     meta: dict[str, Any] = {"version": "text"}
     rate = _AG500_RATE if n_ch == _AG500_CHANNELS else 250.0
     if like_pos is not None:
-        pos_data = _read_bytes(like_pos)
+        pos_data = read_input(like_pos)
         header = _parse_header(pos_data, like_pos)
         if header.n_channels != n_ch:
             raise EmaFormatError(path, f"{n_ch} channels, but {os.fspath(like_pos)} has {header.n_channels}")
         rate, meta = header.sample_rate, _header_meta(header)
     meta["text_file"] = os.fspath(path)
     return _to_recording(values.reshape(len(rows), n_ch, 7), rate, source="carstens-text", meta=meta,
-                         channel_names=channel_names, rms_max=rms_max, drop_inactive=drop_inactive)
+                         channel_names=channel_names, rms_max=rms_max, drop_inactive=drop_inactive, path=path)
 
 
 def _is_number(token: str) -> bool:

@@ -2,8 +2,11 @@
 
 The extension is only a tie-breaker: a file is recognised by its first bytes
 (EST_Track magic, Carstens ``AG50xDATA_V`` header, BVH ``HIERARCHY``, NDI
-Wave ``AudioTime`` header) and, for the headerless Carstens AG500 files, by a
-size that is a whole number of records.
+Wave ``AudioTime`` header, a Carstens text table) and, for the headerless
+Carstens AG500 files, by a size that is a whole number of records *and*
+values an articulograph can write.  Anything else (random bytes, WAV audio,
+images, archives, MATLAB files …) is refused as "not a recognised EMA file",
+saying what the content looks like.
 """
 
 from __future__ import annotations
@@ -11,6 +14,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
+
+from ._files import read_head
+from .content import describe_content, known_kind
 from .errors import EmaFormatError
 from .recording import Recording
 
@@ -33,21 +40,25 @@ FORMATS = {
 
 _AG500_POS_RECORD = 12 * 7 * 4
 _AG500_AMP_RECORD = 12 * 6 * 4
+_SNIFF_BYTES = 65536
+_EXPECTED = "expected EST_Track (.ema), Carstens .pos/.amp/.txt, NDI Wave .tsv or BVH"
+
+
+def _not_recognised(path: Path, head: bytes, why: str = "", is_text: bool | None = None) -> EmaFormatError:
+    looks = describe_content(head, is_text=is_text)
+    return EmaFormatError(path, f"not a recognised EMA file: the content looks like {looks}"
+                          f"{'; ' + why if why else ''} ({_EXPECTED})", offset=0)
 
 
 def sniff_format(path: str | os.PathLike) -> str:
-    """Name of the format of ``path`` (a key of :data:`FORMATS`), from its content."""
+    """Name of the format of ``path`` (a key of :data:`FORMATS`), from its content.
+
+    Raises :class:`EmaFormatError` for a missing, empty or non-regular file and
+    for content in no supported format; the message then says what the
+    content looks like (e.g. "a WAV audio file", "random or compressed data").
+    """
     p = Path(path)
-    try:
-        size = p.stat().st_size
-        with open(p, "rb") as fh:
-            head = fh.read(65536)
-    except FileNotFoundError:
-        raise EmaFormatError(p, "no such file") from None
-    except IsADirectoryError:
-        raise EmaFormatError(p, "is a directory, expected an EMA file") from None
-    except OSError as exc:
-        raise EmaFormatError(p, f"cannot be read: {exc.strerror or exc}") from None
+    head, size = read_head(p, _SNIFF_BYTES)
     if size == 0:
         raise EmaFormatError(p, "file is empty", offset=0)
 
@@ -60,36 +71,39 @@ def sniff_format(path: str | os.PathLike) -> str:
         return "bvh"
     if text_head.startswith(b"AudioTime"):
         return "ndi-tsv"
-
-    suffix = p.suffix.lower()
+    if known_kind(head) is not None:
+        raise _not_recognised(p, head)
     if _looks_like_text(head):
         first = text_head.split(b"\n", 1)[0]
         n_numeric = _numeric_columns(first)
         if first.startswith(b"Ch1_") or (n_numeric > 0 and n_numeric % 7 == 0):
             return "carstens-text"
-        raise EmaFormatError(
-            p,
-            "text file in no known EMA layout: expected an EST_Track header ('EST_File Track'), "
-            "a BVH 'HIERARCHY', an NDI Wave 'AudioTime' header or a Carstens text table "
-            "with 7 columns per channel",
-            line=1,
-        )
-    if suffix == ".amp" and size % _AG500_AMP_RECORD == 0:
-        return "ag500-amp"
-    if size % _AG500_POS_RECORD == 0 and suffix != ".amp":
-        return "ag500-pos"
-    if suffix == ".pos":
-        raise EmaFormatError(
-            p,
-            f"headerless AG500 .pos must be a whole number of {_AG500_POS_RECORD}-byte frames "
-            f"(12 channels x 7 float32); size {size} leaves {size % _AG500_POS_RECORD} bytes over",
-            offset=size - size % _AG500_POS_RECORD,
-        )
-    raise EmaFormatError(
-        p,
-        "unrecognised format: expected EST_Track (.ema), Carstens .pos/.amp, NDI Wave .tsv or BVH",
-        offset=0,
-    )
+        raise _not_recognised(p, head, "a text file must hold an EST_Track header ('EST_File Track'), a BVH "
+                              "'HIERARCHY', an NDI Wave 'AudioTime' header or a Carstens table with 7 "
+                              "columns per channel", is_text=True)
+    return _sniff_headerless(p, head, size)
+
+
+def _sniff_headerless(p: Path, head: bytes, size: int) -> str:
+    """'ag500-amp' or 'ag500-pos' for a binary file without header whose first frames are plausible."""
+    from .carstens import ag500_implausible, amplitudes_implausible
+
+    if p.suffix.lower() == ".amp":
+        record, shape, check, what, kind = _AG500_AMP_RECORD, (12, 6), amplitudes_implausible, "ag500-amp", ".amp"
+    else:
+        record, shape, check, what, kind = _AG500_POS_RECORD, (12, 7), ag500_implausible, "ag500-pos", ".pos"
+    if size % record:
+        raise _not_recognised(p, head, f"a headerless AG500 {kind} is a whole number of {record}-byte frames "
+                              f"(12 channels x {shape[1]} float32), but {size} bytes leave {size % record} over")
+    frames = np.frombuffer(head, dtype="<f4", count=len(head) // record * record // 4).reshape(-1, *shape)
+    with np.errstate(invalid="ignore"):  # signalling NaNs
+        found = check(frames.astype(np.float64))
+    if found is not None:
+        why, offset = found
+        raise EmaFormatError(p, f"not a recognised EMA file: the content looks like "
+                             f"{describe_content(head, is_text=False)}; read as a headerless AG500 file "
+                             f"(the only format without a header), {why}", offset=offset)
+    return what
 
 
 def _looks_like_text(head: bytes) -> bool:
@@ -148,6 +162,7 @@ def read_recording(
     if fmt in ("ag50x-pos", "ag500-pos"):
         from .carstens import read_pos
 
+        options.setdefault("check_values", True)
         rec = read_pos(p, **options)
     elif fmt == "carstens-text":
         from .carstens import read_carstens_text
@@ -186,4 +201,5 @@ def _solve_amplitude_file(p: Path, fmt: str, **options) -> Recording:
             f"{FORMATS[fmt]}: this file holds raw transmitter amplitudes, not positions; "
             "convert it to .pos with the Carstens software (calcpos) first",
         ) from None
+    options.setdefault("check_values", True)
     return solve_amplitude_file(p, **options)

@@ -204,7 +204,8 @@ def solve_amplitudes(
                                                                             return_counts=True), strict=True)},
     }
     rec = _to_recording(raw, float(sample_rate), source="carstens-ag500-amp", meta=meta,
-                        channel_names=dict(enumerate(names, start=1)), rms_max=None, drop_inactive=drop_inactive)
+                        channel_names=dict(enumerate(names, start=1)), rms_max=None, drop_inactive=drop_inactive,
+                        path=path)
     keep = [names.index(c) for c in rec.coils]
     rec.meta["extra"]["status"] = res.status[:, keep].astype(np.int64)
     return rec
@@ -215,14 +216,17 @@ def solve_amplitude_file(
     calibration: PathLike | np.ndarray | None = None,
     *,
     channel_names: Any = None,
+    check_values: bool = False,
     **options: Any,
 ) -> Recording:
     """Read a Carstens ``.amp`` (:func:`~.carstens.read_amplitudes`) and solve it (:func:`solve_amplitudes`).
 
     AG500 files only: AG50x files (9 transmitters) raise :class:`EmaFormatError`.
-    Bad calibration or unusable amplitudes raise before anything is computed.
+    Bad calibration or unusable amplitudes raise before anything is computed;
+    ``check_values=True`` also refuses values no coil gives (what
+    :func:`~.readers.read_recording` asks for, as the file has no header).
     """
-    amps = read_amplitudes(path)
+    amps = read_amplitudes(path, check_values=check_values)
     if amps.n_transmitters != _AG500_TX:
         raise EmaFormatError(path, _AG501_MESSAGE)
     if channel_names is not None:

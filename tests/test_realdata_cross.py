@@ -7,14 +7,18 @@ import warnings
 import numpy as np
 import pytest
 
-from ema_rig.ema_bvh import read_bvh, read_recording, write_bvh
+from ema_rig.ema_bvh import EmaFormatError, read_bvh, read_pos, read_recording, write_bvh
 
 
 def test_artk_vectors_agree_across_est_pos_and_text(shared_data):
     artk = shared_data / "artk"
     est = read_recording(artk / "esttrack.bin")
     est_ascii = read_recording(artk / "esttrack.txt")
-    pos = read_recording(artk / "ag500.pos")
+    # ArTK's ag500.pos counts 1 … 840 (angles up to 838°): a test pattern, not a recording, so
+    # sniffing refuses it as a headerless AG500 file; read as AG500 on purpose it agrees with the rest
+    with pytest.raises(EmaFormatError, match=r"not a recognised EMA file.*theta"):
+        read_recording(artk / "ag500.pos")
+    pos = read_pos(artk / "ag500.pos")
     txt = read_recording(artk / "ag500.txt")
     assert est.coils == pos.coils == txt.coils == tuple(f"Ch{i}" for i in range(1, 13))
     for other in (est_ascii, pos, txt):
