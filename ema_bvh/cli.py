@@ -12,8 +12,11 @@ Examples::
 Processing (optional) runs after reading in a fixed order: --rms-max, --head-correct,
 --occlusal, --max-gap, --filter, --resample (coil-axis sign continuity always).
 
-Errors are printed on one line per file; the other files of a batch are still
-converted and the exit status is 1 if any file failed.
+Errors are printed on one line per file, naming the file at fault (the input
+for reading errors, the output for writing errors); the other files of a batch
+are still converted, the "N of M files converted" summary is printed and the
+exit status is 1 if any file failed.  Outputs must be regular file paths: a
+directory, device, FIFO or socket is never replaced.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import json
 import sys
 import warnings
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -132,11 +135,24 @@ def _read(source: str, layout: str | None, units: str | None, calibration: str |
 
 
 def _run_job(job: Job, opts: dict) -> Outcome:
-    """Convert (or describe) one file; never raises for bad input."""
+    """Convert (or describe) one file; never raises (any failure becomes an Outcome)."""
+    try:
+        return _convert(job, opts)
+    except MemoryError:
+        return Outcome(job.source, job.output, False, f"{job.source}: out of memory while converting this file")
+    except Exception as exc:  # a bug, not bad input: still one line, and the batch goes on
+        return Outcome(job.source, job.output, False, f"{job.source}: internal error "
+                       f"({type(exc).__name__}: {exc}); please report it with this file")
+
+
+def _convert(job: Job, opts: dict) -> Outcome:
+    from ._atomic import check_output_path
     from .bvh import write_bvh
 
     caught: list[str] = []
     try:
+        if job.output is not None:
+            check_output_path(job.output)  # refuse a bad output before the (slow) reading
         with warnings.catch_warnings(record=True) as wlist:
             warnings.simplefilter("always")
             rec = _read(job.source, opts["layout"], opts["units"], opts["calibration"])
@@ -159,8 +175,17 @@ def _run_job(job: Job, opts: dict) -> Outcome:
     except (ValueError, KeyError) as exc:
         return Outcome(job.source, job.output, False, f"{job.source}: {exc}")
     except OSError as exc:
-        return Outcome(job.source, job.output, False, f"{job.source}: {exc.strerror or exc}")
+        return Outcome(job.source, job.output, False, f"{exc.filename or job.source}: {exc.strerror or exc}")
     return Outcome(job.source, job.output, True, warnings=tuple(caught))
+
+
+def _result(job: Job, future: Future) -> Outcome:
+    """The Outcome of a job run in a worker process, also when the worker died."""
+    try:
+        return future.result()
+    except Exception as exc:  # BrokenProcessPool (worker killed, e.g. out of memory) and the like
+        return Outcome(job.source, job.output, False,
+                       f"{job.source}: the conversion process failed ({type(exc).__name__}: {exc})")
 
 
 def _drop_never_valid(rec):
@@ -232,8 +257,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.jobs > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs))) as pool:
             futures = [pool.submit(_run_job, job, opts) for job in jobs]
-            for fut in futures:
-                outcomes.append(fut.result())
+            for job, fut in zip(jobs, futures, strict=True):
+                outcomes.append(_result(job, fut))
                 bar.update()
     else:
         for job in jobs:
