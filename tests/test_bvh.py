@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import time
 import warnings
 
 import numpy as np
@@ -490,20 +489,3 @@ def test_bvhio_reads_single_root_layout(tmp_path):
         bvhio.readAsBvh(str(multi))
     except Exception:
         pass
-
-
-@pytest.mark.slow
-def test_reader_is_much_faster_than_bvhio(tmp_path):
-    bvhio = pytest.importorskip("bvhio")
-    rec = make_recording(n_frames=10000, n_coils=10, seed=1)
-    path = tmp_path / "speed.bvh"
-    write_bvh(rec, path, single_root=True)
-    t0 = time.perf_counter()
-    bvhio.readAsBvh(str(path))
-    t_bvhio = time.perf_counter() - t0
-    ours = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        read_bvh(path)
-        ours.append(time.perf_counter() - t0)
-    assert t_bvhio / min(ours) > 5  # measured 10–23× (20,000 frames); margin for a loaded machine

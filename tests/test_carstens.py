@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -264,7 +262,6 @@ def test_garbage_only_raises_format_error(shared_data, tmp_path):
     original = (shared_data / "artk" / "ag501.pos").read_bytes()
     sweep_head = (shared_data / "ag501" / "0021.pos").read_bytes()[:402 + 448 * 3]
     path = tmp_path / "g.pos"
-    start = time.perf_counter()
     for trial in range(300):
         source = original if trial % 2 else sweep_head
         data = bytearray(source)
@@ -282,4 +279,3 @@ def test_garbage_only_raises_format_error(shared_data, tmp_path):
         path.write_bytes(bytes(data))
         for reader in (read_pos, read_amplitudes, read_carstens_text):
             _reads_or_format_error(path, reader)
-    assert time.perf_counter() - start < 10

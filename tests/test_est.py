@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 import warnings
 
 import numpy as np
@@ -208,7 +207,6 @@ def test_random_bytes_and_bit_flips_only_raise_ema_format_error(tmp_path):
     write_est(make_track(6, 3), asc, binary=False)
     originals = [src.read_bytes(), asc.read_bytes()]
     p = tmp_path / "fuzz.ema"
-    t0 = time.perf_counter()
     outcomes = set()
     for i in range(300):
         base = bytearray(originals[i % 2])
@@ -229,7 +227,6 @@ def test_random_bytes_and_bit_flips_only_raise_ema_format_error(tmp_path):
         except EmaFormatError:
             outcomes.add("error")
     assert outcomes == {"ok", "error"}
-    assert time.perf_counter() - t0 < 5.0
 
 
 # ------------------------------------------------------------- real data

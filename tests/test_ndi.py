@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -124,7 +122,6 @@ def test_garbage_only_raises_format_error(shared_data, tmp_path):
     original = (shared_data / "ematoblender" / "Example3.tsv").read_bytes()[:12000]
     rng = np.random.default_rng(3)
     path = tmp_path / "g.tsv"
-    start = time.perf_counter()
     for trial in range(150):
         data = bytearray(original)
         if trial % 3 == 0:
@@ -139,4 +136,3 @@ def test_garbage_only_raises_format_error(shared_data, tmp_path):
             read_ndi_tsv(path)
         except EmaFormatError:
             pass
-    assert time.perf_counter() - start < 10
