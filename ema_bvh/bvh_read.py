@@ -37,7 +37,8 @@ _DEG_PER_RAD = 180.0 / math.pi
 
 _CHANNEL_KINDS = {f"{ax}{kind}".encode(): (kind, "xyz".index(ax)) for ax in "xyz"
                   for kind in ("position", "rotation")}
-_MOTION = re.compile(rb"(?<!\S)MOTION(?!\S)", re.IGNORECASE)
+_SPACE = frozenset(b" \t\r\n\f\v")
+_SMALL_COUNTS = {str(n).encode(): n for n in range(7)}
 _NUMBER_B = re.compile(_NUMBER.pattern.encode(), re.I | re.A)
 _MAX_NAME_PARTS = 64
 #: a file may expand to at most this many bytes of arrays per byte of file (plus _MEMORY_FLOOR)
@@ -67,7 +68,7 @@ class _Node:
     offset: tuple[float, float, float] | None = None
     spec: _Channels | None = None  # None: no CHANNELS line
     first_col: int = 0
-    end_site: np.ndarray | None = None
+    end_site: tuple[float, float, float] | None = None
     children: list[int] = dataclasses.field(default_factory=list)
 
     @property
@@ -77,6 +78,11 @@ class _Node:
     @property
     def kinds(self) -> tuple[tuple[str, int], ...]:
         return () if self.spec is None else self.spec.kinds
+
+    @property
+    def rotates(self) -> bool:
+        """Whether the node has rotation channels."""
+        return self.spec is not None and bool(self.spec.rotations)
 
     @property
     def rotation_columns(self) -> list[int]:
@@ -92,9 +98,8 @@ class _Tokens:
 
     def __init__(self, path: str | os.PathLike, data: bytes) -> None:
         self.path, self.data = path, data
-        motion = _MOTION.search(data)
-        self.motion = motion.start() if motion else None
-        self.tokens = data[:self.motion].split() if motion else data.split()
+        self.motion = _find_motion(data)
+        self.tokens = data[:self.motion].split()
         self.k = 0  # index of the next token
         self.channel_specs: dict[tuple[bytes, ...], _Channels] = {}
 
@@ -140,6 +145,18 @@ class _Tokens:
         return (self.number(f"{what} x"), self.number(f"{what} y"), self.number(f"{what} z"))
 
 
+def _find_motion(data: bytes) -> int | None:
+    """Offset of the first token MOTION (any case), or None."""
+    upper = data.upper()
+    at = upper.find(b"MOTION")
+    while at >= 0:
+        end = at + 6
+        if (at == 0 or data[at - 1] in _SPACE) and (end == len(data) or data[end] in _SPACE):
+            return at
+        at = upper.find(b"MOTION", at + 1)
+    return None
+
+
 def _show(tok: bytes) -> str:
     """A token for an error message (at most 40 characters)."""
     return repr(_text(tok[:40]))
@@ -161,7 +178,17 @@ def _parse_hierarchy(tok: _Tokens) -> tuple[list[_Node], int]:
     stack: list[int] = []
     n_cols = 0
 
+    tokens = tok.tokens
+
     def open_node(parent: int | None, keyword: int) -> None:
+        k = tok.k
+        if k + 1 < len(tokens) and tokens[k + 1] == b"{" and tokens[k] not in (b"{", b"}"):  # one-word name
+            tok.k = k + 2
+            nodes.append(_Node(_text(tokens[k]), parent, len(stack), keyword))
+            if parent is not None:
+                nodes[parent].children.append(len(nodes) - 1)
+            stack.append(len(nodes) - 1)
+            return
         parts = []
         while True:
             word = tok.next("a node name and '{'")
@@ -178,12 +205,16 @@ def _parse_hierarchy(tok: _Tokens) -> tuple[list[_Node], int]:
         stack.append(len(nodes) - 1)
 
     while True:
-        if not stack and tok.k == len(tok.tokens) and tok.motion is not None:
+        at = tok.k
+        if at < len(tokens):
+            word = tokens[at]
+            tok.k = at + 1
+        elif not stack and tok.motion is not None:
             if not nodes:
                 raise tok.error_at(tok.motion, "MOTION before any ROOT")
             return nodes, n_cols
-        word = tok.next("ROOT, JOINT, OFFSET, CHANNELS, End Site, '}' or MOTION")
-        at = tok.k - 1
+        else:
+            word = tok.next("ROOT, JOINT, OFFSET, CHANNELS, End Site, '}' or MOTION")
         key = word.upper()
         if not stack:
             if key != b"ROOT":
@@ -213,10 +244,16 @@ def _parse_hierarchy(tok: _Tokens) -> tuple[list[_Node], int]:
 
 def _parse_channels(tok: _Tokens, node: _Node, at: int, first_col: int) -> int:
     """``CHANNELS n name…`` of ``node`` (the keyword is token ``at``); returns n."""
-    count = tok.number("the channel count", integer=True)
-    if count > 6:
-        raise tok.error(at, f"CHANNELS {count}: at most 6 channels are allowed")
-    names = tuple(tok.next("a channel name") for _ in range(count))
+    k = tok.k
+    count = _SMALL_COUNTS.get(tok.tokens[k]) if k < len(tok.tokens) else None
+    if count is not None and k + 1 + count <= len(tok.tokens):
+        names = tuple(tok.tokens[k + 1:k + 1 + count])
+        tok.k = k + 1 + count
+    else:
+        count = tok.number("the channel count", integer=True)
+        if count > 6:
+            raise tok.error(at, f"CHANNELS {count}: at most 6 channels are allowed")
+        names = tuple(tok.next("a channel name") for _ in range(count))
     spec = tok.channel_specs.get(names)
     if spec is None:
         spec = tok.channel_specs[names] = _channel_spec(tok, names, at, node.name)
@@ -245,6 +282,15 @@ def _channel_spec(tok: _Tokens, names: tuple[bytes, ...], at: int, node: str) ->
 
 def _parse_end_site(tok: _Tokens, node: _Node, at: int) -> None:
     """``End Site { OFFSET x y z }`` of ``node`` (``End`` is token ``at``)."""
+    k = tok.k
+    site, brace, offset, x, y, z, close = tok.tokens[k:k + 7] if k + 7 <= len(tok.tokens) else (b"",) * 7
+    if (site.upper() == b"SITE" and brace == b"{" and offset.upper() == b"OFFSET" and close == b"}"
+            and node.end_site is None and _NUMBER_B.fullmatch(x) and _NUMBER_B.fullmatch(y)
+            and _NUMBER_B.fullmatch(z)):
+        v = (float(x), float(y), float(z))
+        if math.isfinite(v[0] + v[1] + v[2]):
+            node.end_site, tok.k = v, k + 7
+            return
     word = tok.next("Site")
     if word.upper() != b"SITE":
         raise tok.error(tok.k - 1, f"expected 'End Site', found 'End {_text(word[:40])}'")
@@ -254,7 +300,7 @@ def _parse_end_site(tok: _Tokens, node: _Node, at: int) -> None:
         word = tok.next(f"{expected.decode()!r} in End Site")
         if word.upper() != expected:
             raise tok.error(tok.k - 1, f"expected {expected.decode()!r} in End Site, found {_show(word)}")
-    node.end_site = np.array(tok.vector("End Site OFFSET"))
+    node.end_site = tok.vector("End Site OFFSET")
     word = tok.next("'}' closing End Site")
     if word != b"}":
         raise tok.error(tok.k - 1, f"expected '}}' closing End Site, found {_show(word)}")
@@ -369,16 +415,17 @@ def _local_positions(nodes: list[_Node], values: np.ndarray) -> np.ndarray:
     """``(F, N, 3)`` local position per node: the OFFSET, or the position channels (undeclared axes 0)."""
     local = np.empty((values.shape[0], len(nodes), 3))
     local[:] = np.array([n.offset for n in nodes], dtype=np.float64).reshape(len(nodes), 3)
-    with_pos, axis, column = [], [], []
+    groups: dict[int, tuple[_Channels, list[int], list[int]]] = {}  # per CHANNELS line: nodes, first columns
     for i, node in enumerate(nodes):
-        if node.spec is not None:
-            for ax, k in node.spec.positions:
-                with_pos.append(i)
-                axis.append(ax)
-                column.append(node.first_col + k)
-    if with_pos:
-        local[:, with_pos] = 0.0
-        local[:, with_pos, axis] = values[:, column]
+        if node.spec is not None and node.spec.positions:
+            group = groups.setdefault(id(node.spec), (node.spec, [], []))
+            group[1].append(i)
+            group[2].append(node.first_col)
+    for spec, idx, first in groups.values():
+        local[:, idx] = 0.0
+        first_col = np.array(first)
+        for ax, k in spec.positions:
+            local[:, idx, ax] = values[:, first_col + k]
     return local
 
 
@@ -392,7 +439,7 @@ def _world_rotations(nodes: list[_Node], values: np.ndarray, rotation: str) -> d
     for i, node in enumerate(nodes):
         parent_rot = rots.get(node.parent) if node.parent is not None else None
         own = None
-        if node.children and rotation != "normal" and node.rotation_columns:
+        if node.children and rotation != "normal" and node.rotates:
             own = euler_matrices(node.rotation_order, values[:, node.rotation_columns])
         rot = own if parent_rot is None else parent_rot if own is None else parent_rot @ own
         if rot is not None:
@@ -427,27 +474,28 @@ def _coil_axes(nodes: list[_Node], coils: list[int], values: np.ndarray, rots: d
     rest = _rest_directions(nodes)
     out = np.empty((values.shape[0], len(coils), 3))
     normal, plain = [], []
-    by_order: dict[str, list[tuple[int, int]]] = {}
+    by_spec: dict[int, tuple[_Channels, list[tuple[int, int]]]] = {}  # leaves turned by their own channels
     for j, i in enumerate(coils):
         node = nodes[i]
         parent_rot = rots.get(node.parent) if node.parent is not None else None
-        if rotation == "normal" and node.rotation_columns:
+        rotates = node.rotates
+        if rotation == "normal" and rotates:
             normal.append((j, i))
         elif node.children and i in rots:
             out[:, j] = rots[i] @ rest[i]
-        elif node.rotation_columns and parent_rot is None:
-            by_order.setdefault(node.rotation_order, []).append((j, i))
-        elif node.rotation_columns:
+        elif rotates and parent_rot is None:
+            by_spec.setdefault(id(node.spec), (node.spec, []))[1].append((j, i))
+        elif rotates:
             v = apply_euler(node.rotation_order, values[:, node.rotation_columns], rest[i])
             out[:, j] = np.einsum("fij,fj->fi", parent_rot, v)
         elif parent_rot is not None:
             out[:, j] = parent_rot @ rest[i]
         else:
             plain.append((j, i))
-    for order, group in by_order.items():
+    for spec, group in by_spec.values():
         js, idx = [j for j, _ in group], [i for _, i in group]
-        angles = values[:, [nodes[i].rotation_columns for i in idx]]  # (F, k, 3)
-        out[:, js] = apply_euler(order, angles, rest[idx])
+        columns = np.array([nodes[i].first_col for i in idx])[:, None] + np.array(spec.rotations)
+        out[:, js] = apply_euler(spec.order, values[:, columns], rest[idx])  # angles (F, k, 3)
     if plain:
         out[:, [j for j, _ in plain]] = rest[[i for _, i in plain]]
     norms = None
@@ -497,7 +545,7 @@ def read_bvh(
     coil_world = world if len(coils) == len(nodes) else world[:, coils]
     positions = coil_world @ (axis_map.T * float(scale))
     del world, coil_world
-    has_rot = any(n.rotation_columns for n in nodes)
+    has_rot = any(n.rotates for n in nodes)
     orientations = normal_norms = None
     if has_rot and rotation != "none":
         axes, normal_norms = _coil_axes(nodes, coils, values, rots, rotation)
@@ -513,7 +561,8 @@ def read_bvh(
         layout = "nested"
     meta = {
         "frame_time": frame_time,
-        "channels": {name: list(nodes[i].channels or []) for name, i in zip(names, coils, strict=True)},
+        "channels": {name: list(nodes[i].spec.names if nodes[i].spec else ()) for name, i in zip(names, coils,
+                                                                                           strict=True)},
         "layout": layout,
         "up": up,
         "scale": float(scale),
