@@ -62,6 +62,10 @@ class EstTrack:
     header: dict[str, str] = dataclasses.field(default_factory=dict)
     binary: bool = True
     byte_order: str | None = None
+    #: byte offset of each header key in the file read (for error messages); empty for made tracks
+    header_offsets: dict[str, int] = dataclasses.field(default_factory=dict, repr=False)
+    #: byte offset of the first binary record in the file read, None for ascii or made tracks
+    data_offset: int | None = dataclasses.field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.times = np.asarray(self.times, dtype=np.float64).reshape(-1)
@@ -124,9 +128,9 @@ def _parse_header(head: bytes, path: str) -> tuple[dict[str, str], dict[str, int
         pos = eol
 
 
-def _uint(header: dict[str, str], offsets: dict[str, int], key: str, path: str) -> int:
+def _uint(header: dict[str, str], offsets: dict[str, int], key: str, path: str, header_end: int) -> int:
     if key not in header:
-        raise EmaFormatError(path, f"header has no {key} (required)")
+        raise EmaFormatError(path, f"header has no {key} (required)", offset=header_end)
     text = header[key]
     if not _UINT.fullmatch(text):
         raise EmaFormatError(path, f"{key} must be a non-negative integer (at most 18 digits), got {text[:40]!r}",
@@ -134,14 +138,16 @@ def _uint(header: dict[str, str], offsets: dict[str, int], key: str, path: str) 
     return int(text)
 
 
-def _channel_names(header: dict[str, str], n_channels: int, path: str) -> tuple[str, ...]:
+def _channel_names(header: dict[str, str], offsets: dict[str, int], n_channels: int,
+                   path: str) -> tuple[str, ...]:
     names: dict[int, str] = {}
     for key, value in header.items():
         m = _CHANNEL_KEY.fullmatch(key)  # Aux_Channel_N does not match: it never renames channel N
         if m:
             idx = int(m.group(1))
             if idx >= n_channels:
-                raise EmaFormatError(path, f"header names {key} but NumChannels is {n_channels}")
+                raise EmaFormatError(path, f"header names {key} but NumChannels is {n_channels}",
+                                     offset=offsets[key])
             names[idx] = value
     return tuple(names.get(i, f"ch{i}") for i in range(n_channels))
 
@@ -165,28 +171,29 @@ def _read_open_track(fh, spath: str) -> EstTrack:
     size = os.fstat(fh.fileno()).st_size
     head = fh.read(MAX_HEADER + 1)
     header, offsets, end, n_lines = _parse_header(head, spath)
-    n_frames = _uint(header, offsets, "NumFrames", spath)
-    n_channels = _uint(header, offsets, "NumChannels", spath)
+    n_frames = _uint(header, offsets, "NumFrames", spath, end)
+    n_channels = _uint(header, offsets, "NumChannels", spath, end)
     if n_channels > MAX_CHANNELS:
         raise EmaFormatError(spath, f"NumChannels {n_channels} is more than any EMA track has (at most "
                              f"{MAX_CHANNELS})", offset=offsets["NumChannels"])
     if n_frames and n_channels > size:
         raise EmaFormatError(spath, f"NumChannels {n_channels} is more than a {size}-byte file can hold",
                              offset=offsets["NumChannels"])
-    channels = _channel_names(header, n_channels, spath)
+    channels = _channel_names(header, offsets, n_channels, spath)
     has_breaks = "BreaksPresent" in header  # presence alone counts (formats.md 1.2)
     binary = header.get("DataType") == "binary"
+    data_offset = None
     if binary:
         bo = header.get("ByteOrder")
         order = NATIVE if bo is None else ("<" if bo == "01" else ">")
-        times, breaks, values = _read_binary(fh, spath, size, end + 1, n_frames, n_channels,
-                                             has_breaks, order)
+        times, breaks, values, data_offset = _read_binary(fh, spath, size, end + 1, n_frames, n_channels,
+                                                          has_breaks, order)
     else:
         order = None
         fh.seek(end)
         times, breaks, values = _read_ascii(fh.read(), spath, n_lines, n_frames, n_channels, has_breaks)
     return EstTrack(times=times, values=values, channels=channels, breaks=breaks, header=header,
-                    binary=binary, byte_order=order)
+                    binary=binary, byte_order=order, header_offsets=offsets, data_offset=data_offset)
 
 
 def _byte_at(fh, offset: int) -> bytes:
@@ -195,8 +202,8 @@ def _byte_at(fh, offset: int) -> bytes:
 
 
 def _read_binary(fh, path: str, size: int, start: int, n_frames: int, n_channels: int,
-                 has_breaks: bool, order: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """float32 records (time, [flag], channels); the payload size must match exactly."""
+                 has_breaks: bool, order: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """float32 records (time, [flag], channels) and where they start; the payload size must match exactly."""
     n_flag = int(has_breaks)
     stride = 1 + n_flag + n_channels
     record = 4 * stride
@@ -240,7 +247,7 @@ def _read_binary(fh, path: str, size: int, start: int, n_frames: int, n_channels
     del raw
     if mm is not None:
         mm.close()
-    return times, breaks, values
+    return times, breaks, values, start
 
 
 def _read_ascii(body: bytes, path: str, n_lines: int, n_frames: int, n_channels: int,

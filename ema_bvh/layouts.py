@@ -49,6 +49,7 @@ _POS = {"x": 0, "y": 1, "z": 2, "px": 0, "py": 1, "pz": 2}
 _ORI = {"ox": 0, "oy": 1, "oz": 2}
 _ARTK = re.compile(r"(ch\d+)_(x|y|z|phi|theta|rms|extra)", re.IGNORECASE)
 _AXIS = re.compile(r"([+-]?)([xyz])")
+_CHANNEL_LINE = re.compile(r"Channel_\d+")
 
 
 def unit_scale(units: str) -> float:
@@ -341,6 +342,12 @@ def _units_from_spread(positions: np.ndarray) -> str:
     return "cm" if float(np.median(values)) < 20.0 else "mm"
 
 
+def _channel_list_offset(track: EstTrack) -> int | None:
+    """Byte offset of the first ``Channel_N`` line of the file the track was read from, if known."""
+    found = [off for key, off in track.header_offsets.items() if _CHANNEL_LINE.fullmatch(key)]
+    return min(found) if found else None
+
+
 def est_to_recording(track: EstTrack, layout: str | os.PathLike | Layout | None = None,
                      units: str | None = None, path: str | os.PathLike | None = None,
                      sample_rate: float | None = None) -> Recording:
@@ -351,7 +358,21 @@ def est_to_recording(track: EstTrack, layout: str | os.PathLike | Layout | None 
     preset default (generic mm, mngu0 cm, mocha 0.01 mm, artk mm).  ``path`` only
     names the file in error messages; ``sample_rate`` overrides the rate taken
     from the time steps (needed for a generic file of fewer than 2 frames).
+    Errors about the file's channels point at its channel list (byte offset).
     """
+    try:
+        return _est_to_recording(track, layout, units, path, sample_rate)
+    except EmaFormatError as exc:
+        same_file = path is not None and exc.path == os.fspath(path)
+        offset = _channel_list_offset(track)
+        if same_file and exc.line is None and exc.offset is None and offset is not None:
+            raise EmaFormatError(exc.path, exc.reason, offset=offset) from None
+        raise
+
+
+def _est_to_recording(track: EstTrack, layout: str | os.PathLike | Layout | None, units: str | None,
+                      path: str | os.PathLike | None, sample_rate: float | None) -> Recording:
+    """:func:`est_to_recording` without the error placement."""
     lay, ignored = _resolve(layout, track.channels, path)
     where = lay.source or path
     by_name: dict[str, list[int]] = {}
@@ -404,8 +425,10 @@ def est_to_recording(track: EstTrack, layout: str | os.PathLike | Layout | None 
     valid = ~track.breaks[:, None] & np.isfinite(positions).all(axis=-1)
     if n > 1 and not np.all(np.diff(track.times) > 0):
         bad = int(np.argmin(np.diff(track.times) > 0)) + 1
+        record = 4 * (1 + int("BreaksPresent" in track.header) + track.values.shape[1])
+        at = None if track.data_offset is None else track.data_offset + bad * record
         raise EmaFormatError(path, f"times must increase: frame {bad} has t = {track.times[bad]!r} after "
-                             f"{track.times[bad - 1]!r}")
+                             f"{track.times[bad - 1]!r}", offset=at)
     rate = float(sample_rate) if sample_rate is not None else _sample_rate(track.times, lay, path)
     meta = {"units": str(unit).strip(), "units_from": unit_from, "layout": lay.name,
             "header": dict(track.header), "dimensions": lay.dimensions, "extra": extra}

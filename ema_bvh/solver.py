@@ -180,7 +180,7 @@ def solve_amplitudes(
     usable = finite & ~inactive[None, :] & ~weak
     if not usable.any():
         message = "no usable amplitudes: all non-finite, zero or too weak for a sensor in the volume"
-        raise ValueError(message) if path is None else EmaFormatError(path, message)
+        raise ValueError(message) if path is None else EmaFormatError(path, message, offset=0)
     starts = None if start is None else _start_poses(start, n_coils)
     res = track(np.where(usable[..., None], a, 0.0), k, usable, opts, start=starts)
 
@@ -228,7 +228,7 @@ def solve_amplitude_file(
     """
     amps = read_amplitudes(path, check_values=check_values)
     if amps.n_transmitters != _AG500_TX:
-        raise EmaFormatError(path, _AG501_MESSAGE)
+        raise EmaFormatError(path, _AG501_MESSAGE, line=1)
     if channel_names is not None:
         options.setdefault("coil_names", channel_names)
     return solve_amplitudes(amps, calibration, path=path, **options)

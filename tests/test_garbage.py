@@ -4,7 +4,8 @@ A bounded, seeded mutation fuzz over a seed file of every format (the fixtures,
 plus a Carstens text table and AG500/AG50x amplitude files made in
 ``fuzz_corpus``): truncations, bit flips, random blocks, splices, nasty tokens
 and header numbers, read through ``read_recording`` under the file's own name.
-The only exception allowed is EmaFormatError naming the file, and reading
+The only exception allowed is EmaFormatError naming the file and a line or
+byte offset, and reading
 must not allocate far beyond the file size.  (Speed is measured in
 ``benchmarks/bench_fuzz.py``, which runs >= 10,000 mutants per format.)
 """
@@ -53,6 +54,7 @@ def test_mutated_files_raise_only_ema_format_error(fmt, tmp_path):
             except EmaFormatError as exc:
                 errors += 1
                 assert name in str(exc), f"{label}: error does not name the file: {exc}"
+                assert exc.line is not None or exc.offset is not None, f"{label}: error names no place: {exc}"
             except Exception as exc:
                 pytest.fail(f"{name}, {label}: {type(exc).__name__} escaped: {exc}")
             finally:
