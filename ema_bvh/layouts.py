@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from .axes import CARSTENS_TO_CANONICAL, MOCHA_TO_CANONICAL, normalize, phi_theta_to_axis
+from .axes import CARSTENS_TO_CANONICAL, MOCHA_TO_CANONICAL, phi_theta_to_axis
 from .errors import EmaFormatError
 from .est import EstTrack
 from .recording import Recording
@@ -342,6 +342,30 @@ def _units_from_spread(positions: np.ndarray) -> str:
     return "cm" if float(np.median(values)) < 20.0 else "mm"
 
 
+def _gather(values: np.ndarray, columns: np.ndarray, fill: float) -> np.ndarray:
+    """``values[:, columns]`` (columns (C,) or (C, k)) as a new array, ``fill`` where a column index is -1."""
+    out = values.take(np.maximum(columns, 0).ravel(), axis=1).reshape(values.shape[0], *columns.shape)
+    missing = columns < 0
+    if missing.any():
+        out[:, missing] = fill
+    return out
+
+
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    """``v`` (..., 3) scaled in place to unit length; zero or non-finite rows become NaN."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    norm = x * x
+    norm += y * y
+    norm += z * z
+    np.sqrt(norm, out=norm)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v /= norm[..., None]
+    bad = ~(norm > 0) | ~np.isfinite(norm)
+    if bad.any():
+        v[bad] = np.nan
+    return v
+
+
 def _channel_list_offset(track: EstTrack) -> int | None:
     """Byte offset of the first ``Channel_N`` line of the file the track was read from, if known."""
     found = [off for key, off in track.header_offsets.items() if _CHANNEL_LINE.fullmatch(key)]
@@ -379,50 +403,64 @@ def _est_to_recording(track: EstTrack, layout: str | os.PathLike | Layout | None
     for i, ch in enumerate(track.channels):
         by_name.setdefault(ch.strip(), []).append(i)
 
-    def col(name: str, coil: str, what: str) -> np.ndarray:
+    def col(name: str, coil: str, what: str) -> int:
         hits = by_name.get(name, [])
         if len(hits) != 1:
             problem = "is not in" if not hits else f"appears {len(hits)} times in"
             src = f" {os.fspath(path)}" if path is not None else " the track"
             raise EmaFormatError(where, f"channel {name!r} (coil {coil} {what}) {problem}{src}; channels are "
                                  f"{list(track.channels)[:40]}")
-        return track.values[:, hits[0]]
+        return hits[0]
 
     if not lay.coils:
         raise EmaFormatError(path, f"layout {lay.name!r} finds no coils in channels {list(track.channels)[:40]}")
-    n, names = track.n_frames, list(lay.coils)
+    names = list(lay.coils)
     perm, sign = lay.permutation()
-    file_pos = np.zeros((n, len(names), 3))
     has_ori = [s.orientation is not None or s.angles is not None for s in lay.coils.values()]
-    file_ori = np.full((n, len(names), 3), np.nan) if all(has_ori) else None
     if any(has_ori) and not all(has_ori):
         warnings.warn(f"{where}: only some coils have orientation channels; orientations dropped", stacklevel=2)
+    # column of every coil component (-1: none), gathered from the track in one step each
+    pos_cols = np.full((len(names), 3), -1)
+    ori_cols = np.full((len(names), 3), -1)
+    angle_cols = np.full((len(names), 2), -1)
     extra_names = list(dict.fromkeys(k for s in lay.coils.values() for k, _ in s.extra))
-    extra = {k: np.full((n, len(names)), np.nan) for k in extra_names}
+    extra_cols = {k: np.full(len(names), -1) for k in extra_names}
     for c, (coil, spec) in enumerate(lay.coils.items()):
-        for k, ch in enumerate(spec.position):
-            file_pos[:, c, k] = col(ch, coil, "position")
-        if file_ori is not None and spec.orientation is not None:
-            for k, ch in enumerate(spec.orientation):
-                file_ori[:, c, k] = col(ch, coil, "orientation")
-        elif file_ori is not None:
-            file_ori[:, c] = phi_theta_to_axis(col(spec.angles[0], coil, "phi"), col(spec.angles[1], coil, "theta"))
+        pos_cols[c, :len(spec.position)] = [col(ch, coil, "position") for ch in spec.position]
+        if all(has_ori) and spec.orientation is not None:
+            ori_cols[c] = [col(ch, coil, "orientation") for ch in spec.orientation]
+        elif all(has_ori):
+            angle_cols[c] = [col(spec.angles[0], coil, "phi"), col(spec.angles[1], coil, "theta")]
         for key, ch in spec.extra:
-            extra[key][:, c] = col(ch, coil, f"extra {key!r}")
+            extra_cols[key][c] = col(ch, coil, f"extra {key!r}")
+    file_pos = _gather(track.values, pos_cols[:, perm], fill=0.0)  # canonical order; a 2-D coil has file z = 0
+    orientations = None
+    if all(has_ori):
+        orientations = _gather(track.values, ori_cols[:, perm], fill=np.nan)
+        if (sign < 0).any():
+            orientations *= sign
+        by_angles = np.flatnonzero(angle_cols[:, 0] >= 0)
+        if by_angles.size:
+            axes_ = phi_theta_to_axis(track.values[:, angle_cols[by_angles, 0]],
+                                      track.values[:, angle_cols[by_angles, 1]])
+            orientations[:, by_angles] = axes_[..., perm] * sign
+        _unit_rows(orientations)
+    extra = {k: _gather(track.values, cols, fill=np.nan) for k, cols in extra_cols.items()}
+    n = track.n_frames
 
     unit, unit_from = next((u, f) for u, f in ((units, "argument"), (lay.units, "layout"),
                                                (_header_units(track.header), "header"),
                                                (lay.default_units, "preset")) if u is not None)
     if unit_from == "preset" and lay.name == "mngu0":
         # formats.md 2.1: sources disagree on mngu0's unit; decide from the data range.
-        unit, unit_from = _units_from_spread(file_pos), "data range"
+        unit, unit_from = _units_from_spread(file_pos), "data range"  # distances: the axis order does not matter
     try:
         scale = unit_scale(unit)
     except ValueError as exc:
         raise EmaFormatError(path if unit_from == "header" else where, str(exc)) from None
-    positions = file_pos[..., perm] * sign * scale
-    orientations = None if file_ori is None else normalize(file_ori[..., perm] * sign)
-    valid = ~track.breaks[:, None] & np.isfinite(positions).all(axis=-1)
+    positions = file_pos
+    positions *= sign * scale
+    valid = np.repeat(~track.breaks[:, None], len(names), axis=1)  # Recording adds: positions finite
     if n > 1 and not np.all(np.diff(track.times) > 0):
         bad = int(np.argmin(np.diff(track.times) > 0)) + 1
         record = 4 * (1 + int("BreaksPresent" in track.header) + track.values.shape[1])

@@ -28,10 +28,18 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Recording"]
+__all__ = ["Recording", "finite_rows"]
 
 #: meta keys that hold lists of coil names and follow select()/rename().
 _COIL_LIST_KEYS = ("inactive_channels", "empty_sensors")
+
+
+def finite_rows(a: np.ndarray) -> np.ndarray:
+    """``np.isfinite(a).all(axis=-1)``, one column at a time (numpy reduces a short last axis slowly)."""
+    out = np.isfinite(a[..., 0])
+    for k in range(1, a.shape[-1]):
+        out &= np.isfinite(a[..., k])
+    return out
 
 
 @dataclasses.dataclass(eq=False)
@@ -80,9 +88,9 @@ class Recording:
             raise ValueError(f"valid must have shape (F, C) = ({n_frames}, {n_coils}), got {valid.shape}")
         if valid.dtype != np.bool_:
             raise ValueError(f"valid must be a boolean array, got dtype {valid.dtype}")
-        valid = valid & np.isfinite(positions).all(axis=-1)
+        valid = valid & finite_rows(positions)
         if orientations is not None:
-            valid &= np.isfinite(orientations).all(axis=-1)
+            valid &= finite_rows(orientations)
 
         rate = float(self.sample_rate)
         if not np.isfinite(rate) or rate <= 0:
