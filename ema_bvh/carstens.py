@@ -24,7 +24,7 @@ from ._atomic import atomic_write
 from ._files import read_input
 from .axes import CARSTENS_TO_CANONICAL, axis_to_phi_theta, phi_theta_to_axis, to_canonical
 from .errors import EmaFormatError
-from .recording import Recording
+from .recording import Recording, finite_rows
 
 __all__ = ["Amplitudes", "read_amplitudes", "read_carstens_text", "read_pos", "write_pos"]
 
@@ -220,7 +220,7 @@ def _to_recording(
     with np.errstate(all="ignore"):
         positions = to_canonical(raw[..., 0:3], CARSTENS_TO_CANONICAL)
         axes_ = to_canonical(phi_theta_to_axis(raw[..., 3], raw[..., 4]), CARSTENS_TO_CANONICAL)
-    valid = np.isfinite(raw[..., :5]).all(axis=-1) & np.isfinite(axes_).all(axis=-1) & ~inactive[None, :]
+    valid = finite_rows(raw[..., :5]) & finite_rows(axes_) & ~inactive[None, :]
     if rms_max is not None:
         with np.errstate(invalid="ignore"):
             valid &= ~(raw[..., 5] > rms_max)

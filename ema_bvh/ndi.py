@@ -23,7 +23,7 @@ import numpy as np
 from ._files import read_input
 from .axes import normalize, quaternion_to_matrix, to_canonical
 from .errors import EmaFormatError
-from .recording import Recording
+from .recording import Recording, finite_rows
 
 __all__ = ["read_ndi_tsv"]
 
@@ -162,7 +162,7 @@ def read_ndi_tsv(
         positions = to_canonical(groups[..., 2:5], matrix)
         local = quaternion_to_matrix(quats)[..., :, "xyz".index(coil_axis)]
         orientations = normalize(to_canonical(local, matrix))
-    valid = np.isfinite(groups[..., 2:9]).all(axis=-1)
+    valid = finite_rows(groups[..., 2:9])
     empty = ~valid.any(axis=0) if len(lines) else np.zeros(n_groups, dtype=bool)
     keep = np.flatnonzero(~empty) if drop_empty else np.arange(n_groups)
 
