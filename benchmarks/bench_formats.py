@@ -1,12 +1,17 @@
-"""Format speed on a long recording: EST read, BVH write, BVH read vs bvhio, peak memory.
+"""Format speed on a long recording: reading every format beside np.fromfile, BVH write, BVH read vs bvhio.
 
-    python benchmarks/bench_formats.py [--minutes 60] [--bvhio-frames 20000]
+    python benchmarks/bench_formats.py [--minutes 60] [--text-minutes 5] [--bvhio-frames 20000]
 
 Default: a 1-hour, 10-coil, 200 Hz synthetic recording (720,000 frames).
 Targets (issue 2): EST binary read >= 500 MB/s, BVH write <= 15 s on a 2-core
 machine, read_bvh >= 10x faster than bvhio on the single-root file.  bvhio is
 timed on the first ``--bvhio-frames`` frames (on the full hour it needs about
 95 s and 2.4 GB), and ours on the same file, so the ratio is like for like.
+Reading (issue 16): MB/s of ``read_recording`` for EST, Carstens .pos, Carstens
+text and NDI .tsv (text formats: the first ``--text-minutes``), each beside
+``np.fromfile`` of the same bytes and, for EST, ``read_est_track`` (target:
+read_recording within 1.5x of it).  Synthesis is given against filling an array
+of the same shape with np.random.  Every ratio is measured in the same run.
 Prints a table; asserts nothing.
 """
 
@@ -18,7 +23,10 @@ import time
 import tracemalloc
 from pathlib import Path
 
-from ema_rig.ema_bvh import read_bvh, read_est_track, write_bvh, write_est
+import numpy as np
+
+from ema_rig.ema_bvh import read_bvh, read_est_track, read_recording, write_bvh, write_est, write_pos
+from ema_rig.ema_bvh.carstens import _recording_to_raw
 from ema_rig.ema_bvh.synth import synthetic_recording
 
 
@@ -37,9 +45,59 @@ def measure(fn, *args, repeat: int = 1, **kwargs):
     return result, best, peak
 
 
+def fromfile_seconds(path: Path) -> float:
+    """Best of 3: np.fromfile of the whole file (the reference for reading speed)."""
+    return measure(np.fromfile, path, dtype=np.uint8, repeat=3)[1]
+
+
+def write_text_table(rec, path: Path) -> None:
+    """A Carstens text table (header row, 7 tab-separated columns per channel, 2 decimals)."""
+    raw = _recording_to_raw(rec).reshape(rec.n_frames, -1)
+    names = [f"Ch{c + 1}_{f}" for c in range(rec.n_coils) for f in ("X", "Y", "Z", "phi", "theta", "RMS", "Extra")]
+    np.savetxt(path, np.nan_to_num(raw), fmt="%.2f", delimiter="\t", header="\t".join(names), comments="")
+
+
+def write_ndi(rec, path: Path) -> None:
+    """An NDI Wave-style TSV (9 columns per sensor; quaternion 1 0 0 0, empty fields for invalid samples)."""
+    header = ["AudioTime[s]", "MeasId", "WavId"]
+    for k in range(rec.n_coils):
+        header += [f"Sensor {k + 1} Id", f"Sensor {k + 1} Status", "X[mm]", "Y[mm]", "Z[mm]", "Q0", "Qx", "Qy", "Qz"]
+    cols = [rec.times, np.arange(rec.n_frames) + 1.0, rec.times * 22050]
+    for c in range(rec.n_coils):
+        cols += [np.full(rec.n_frames, float(c)), np.full(rec.n_frames, 55.0), *rec.positions[:, c].T,
+                 np.ones(rec.n_frames), *np.zeros((3, rec.n_frames))]
+    np.savetxt(path, np.stack(cols, axis=1), fmt="%.6f", delimiter="\t", header="\t".join(header), comments="")
+
+
+def reading_rows(rec, text_rec, tmp: Path, est: Path) -> list[tuple]:
+    """read_recording MB/s per format beside np.fromfile (and read_est_track for EST)."""
+    rows = []
+    _, t_track, _ = measure(read_est_track, est, repeat=3)
+    files = [("EST binary", est)]
+    pos = tmp / "long.pos"
+    write_pos(rec, pos, version="ag50x")
+    files.append(("Carstens AG50x .pos", pos))
+    txt = tmp / "long.txt"
+    write_text_table(text_rec, txt)
+    files.append(("Carstens text", txt))
+    tsv = tmp / "long.tsv"
+    write_ndi(text_rec, tsv)
+    files.append(("NDI .tsv", tsv))
+    for name, path in files:
+        mb = path.stat().st_size / 1e6
+        _, t, peak = measure(read_recording, path, repeat=3)
+        ref = fromfile_seconds(path)
+        note = f"{mb / t:.0f} MB/s; np.fromfile {mb / ref:.0f} MB/s ({t / ref:.0f}x)"
+        if path == est:
+            note += f"; read_est_track {mb / t_track:.0f} MB/s: read_recording {t / t_track:.1f}x (target <= 1.5x)"
+        rows.append((f"read_recording {name}", f"{mb:.0f} MB", t, peak, note))
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=60.0)
+    ap.add_argument("--text-minutes", type=float, default=5.0)
     ap.add_argument("--bvhio-frames", type=int, default=20000)
     args = ap.parse_args()
 
@@ -47,7 +105,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         rec, t, peak = measure(synthetic_recording, duration_s=args.minutes * 60, sample_rate=200.0)
-        rows.append(("synthesise", f"{rec.n_frames} frames x {rec.n_coils} coils", t, peak, ""))
+        _, t_rand, _ = measure(np.random.default_rng(0).standard_normal, rec.positions.shape)
+        rows.append(("synthesise", f"{rec.n_frames} frames x {rec.n_coils} coils", t, peak,
+                     f"{t / t_rand:.0f}x np.random filling the positions' shape"))
 
         est = tmp / "long.ema"
         _, t, peak = measure(write_est, rec, est)
@@ -55,6 +115,8 @@ def main() -> None:
         rows.append(("write_est (binary)", f"{mb:.0f} MB", t, peak, ""))
         _, t, peak = measure(read_est_track, est, repeat=3)
         rows.append(("read_est_track (binary)", f"{mb:.0f} MB", t, peak, f"{mb / t:.0f} MB/s (target >= 500)"))
+        text_rec = rec.frames(slice(0, int(args.text_minutes * 60 * rec.sample_rate)))
+        rows += reading_rows(rec, text_rec, tmp, est)
 
         multi = tmp / "long.bvh"
         _, t, peak = measure(write_bvh, rec, multi)
