@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ._files import read_head
-from .content import describe_content, known_kind
+from .content import describe_content
 from .errors import EmaFormatError
 from .recording import Recording
 
@@ -71,8 +71,6 @@ def sniff_format(path: str | os.PathLike) -> str:
         return "bvh"
     if text_head.startswith(b"AudioTime"):
         return "ndi-tsv"
-    if known_kind(head) is not None:
-        raise _not_recognised(p, head)
     if _looks_like_text(head):
         first = text_head.split(b"\n", 1)[0]
         n_numeric = _numeric_columns(first)
@@ -85,7 +83,12 @@ def sniff_format(path: str | os.PathLike) -> str:
 
 
 def _sniff_headerless(p: Path, head: bytes, size: int) -> str:
-    """'ag500-amp' or 'ag500-pos' for a binary file without header whose first frames are plausible."""
+    """'ag500-amp' or 'ag500-pos' for a binary file without header whose first frames are plausible.
+
+    The values decide, not a signature: the first bytes of an AG500 file are a float and may look
+    like a 2- or 3-byte signature (gzip, JPEG) by chance.  Other files are refused, named by
+    :func:`.content.describe_content`.
+    """
     from .carstens import ag500_implausible, amplitudes_implausible
 
     if p.suffix.lower() == ".amp":

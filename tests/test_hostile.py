@@ -434,6 +434,15 @@ def test_10_zeros_and_late_garbage_are_refused_real_ag500_is_read(tmp_path, fixt
     assert read_recording(fixtures_dir / "synthetic_ag500.pos").n_frames == raw.shape[0]
 
 
+def test_10_an_ag500_file_that_starts_like_gzip_is_still_ag500(tmp_path, fixtures_dir):
+    raw = np.frombuffer((fixtures_dir / "synthetic_ag500.pos").read_bytes(), "<f4").copy()
+    raw[0] = np.frombuffer(b"\x1f\x8b\x10\x42", "<f4")[0]  # x = 36.1 mm, whose bytes begin like gzip
+    path = tmp_path / "take.pos"
+    path.write_bytes(raw.tobytes())
+    assert describe_content(path.read_bytes()) == "gzip-compressed data"
+    assert read_recording(path).n_frames == raw.size // 84
+
+
 def test_10_ag500_with_missing_samples_round_trips(tmp_path):
     rec = synthetic_recording(duration_s=0.2).select(["T1", "T2", "jaw"])
     valid = rec.valid.copy()
