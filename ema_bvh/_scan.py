@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["IS_SPACE", "line_at", "nth_true", "token_offset", "token_starts"]
+__all__ = ["IS_SPACE", "is_plain_number", "line_at", "nth_true", "token_offset", "token_starts"]
 
 #: ASCII whitespace as a lookup table over byte values.
 IS_SPACE = np.zeros(256, dtype=bool)
@@ -42,3 +42,14 @@ def token_offset(data: bytes, k: int) -> int:
 def line_at(data: bytes, offset: int) -> int:
     """1-based line number of byte ``offset`` of ``data``."""
     return data.count(b"\n", 0, offset) + 1
+
+
+def is_plain_number(token: str) -> bool:
+    """Whether ``token`` is a number as numpy's text parsers read it (``float()`` without underscores)."""
+    if "_" in token:
+        return False
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True

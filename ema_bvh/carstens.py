@@ -12,9 +12,11 @@ Coils are named ``Ch1`` … ``ChN`` after their 1-based Sensin socket.
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
 import os
 import re
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -22,6 +24,7 @@ import numpy as np
 
 from ._atomic import atomic_write
 from ._files import read_input
+from ._scan import is_plain_number
 from .axes import CARSTENS_TO_CANONICAL, axis_to_phi_theta, phi_theta_to_axis, to_canonical
 from .errors import EmaFormatError
 from .recording import Recording, finite_rows
@@ -331,7 +334,7 @@ def _calf_channel(key: str, value: str, header: _Header, n_tx: int, path: PathLi
     """Channel index of a ``Calf_Channel_<i>=[ v1 … v9 ]`` line, after checking its syntax."""
     ch, numbers = int(key.rsplit("_", 1)[1]), value.strip()[1:-1].split()
     ok = value.strip().startswith("[") and value.strip().endswith("]") and len(numbers) == n_tx
-    if not (ok and all(_is_number(t) for t in numbers) and ch < header.n_channels):
+    if not (ok and all(is_plain_number(t) for t in numbers) and ch < header.n_channels):
         raise EmaFormatError(path, f"expected '{key}=[ v1 … v{n_tx} ]' for a channel below "
                              f"{header.n_channels}, got {value[:60]!r}", line=header.key_lines[key])
     return ch
@@ -441,35 +444,9 @@ def read_carstens_text(
         text = data.decode("ascii")
     except UnicodeDecodeError as exc:
         raise EmaFormatError(path, "non-ASCII byte in a numeric text table", offset=exc.start) from None
-    rows: list[list[str]] = []
-    numbers: list[int] = []
-    n_cols = None
-    for number, line in enumerate(text.split("\n"), start=1):
-        tokens = line.split()
-        if not tokens:
-            continue
-        if n_cols is None:
-            n_cols = len(tokens)
-            if n_cols % 7:
-                raise EmaFormatError(path, f"{n_cols} columns is not a multiple of 7 (fields per channel)", line=number)
-            if not _is_number(tokens[0]):
-                if not all(re.fullmatch(r"Ch\d+_\w+", t) for t in tokens):
-                    raise EmaFormatError(path, "header row must hold ChN_field labels", line=number)
-                continue
-        elif len(tokens) != n_cols:
-            raise EmaFormatError(path, f"expected {n_cols} columns, got {len(tokens)}", line=number)
-        rows.append(tokens)
-        numbers.append(number)
-    if n_cols is None:
-        raise EmaFormatError(path, "empty text table", line=1)
-    try:
-        values = np.array(rows, dtype=np.float64).reshape(len(rows), n_cols)
-    except ValueError:
-        for tokens, number in zip(rows, numbers, strict=True):
-            for col, token in enumerate(tokens, start=1):
-                if not _is_number(token):
-                    raise EmaFormatError(path, f"column {col}: {token[:20]!r} is not a number", line=number) from None
-        raise EmaFormatError(path, "unreadable numbers") from None
+    n_cols, body_start, first_line = _text_table_header(text, path)
+    values = _text_table_values(text, body_start, first_line, n_cols, path)
+    rows = values.shape[0]
     n_ch = n_cols // 7
     meta: dict[str, Any] = {"version": "text"}
     rate = _AG500_RATE if n_ch == _AG500_CHANNELS else 250.0
@@ -480,13 +457,51 @@ def read_carstens_text(
             raise EmaFormatError(path, f"{n_ch} channels, but {os.fspath(like_pos)} has {header.n_channels}")
         rate, meta = header.sample_rate, _header_meta(header)
     meta["text_file"] = os.fspath(path)
-    return _to_recording(values.reshape(len(rows), n_ch, 7), rate, source="carstens-text", meta=meta,
+    return _to_recording(values.reshape(rows, n_ch, 7), rate, source="carstens-text", meta=meta,
                          channel_names=channel_names, rms_max=rms_max, drop_inactive=drop_inactive, path=path)
 
 
-def _is_number(token: str) -> bool:
+def _text_table_header(text: str, path: PathLike) -> tuple[int, int, int]:
+    """Column count, offset and line number of the first data row of a Carstens text table."""
+    pos, number = 0, 1
+    while True:
+        end = text.find("\n", pos)
+        tokens = text[pos:end if end >= 0 else len(text)].split()
+        if tokens:
+            break
+        if end < 0:
+            raise EmaFormatError(path, "empty text table", line=1)
+        pos, number = end + 1, number + 1
+    n_cols = len(tokens)
+    if n_cols % 7:
+        raise EmaFormatError(path, f"{n_cols} columns is not a multiple of 7 (fields per channel)", line=number)
+    if is_plain_number(tokens[0]):
+        return n_cols, pos, number
+    if not all(re.fullmatch(r"Ch\d+_\w+", t) for t in tokens):
+        raise EmaFormatError(path, "header row must hold ChN_field labels", line=number)
+    return n_cols, len(text) if end < 0 else end + 1, number + 1
+
+
+def _text_table_values(text: str, start: int, first_line: int, n_cols: int, path: PathLike) -> np.ndarray:
+    """The rows from ``start`` (file line ``first_line``) as float64 ``(F, n_cols)``, by numpy's C parser.
+
+    When that fails the rows are walked once more to name the first bad line.
+    """
     try:
-        float(token)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "empty input file": checked below
+            values = np.loadtxt(io.StringIO(text[start:]), dtype=np.float64, comments=None, ndmin=2)
+        if values.shape[1] == n_cols or values.size == 0:
+            return values.reshape(-1, n_cols)
     except ValueError:
-        return False
-    return True
+        pass
+    for number, line in enumerate(text[start:].split("\n"), start=first_line):
+        tokens = line.split()
+        if not tokens:
+            continue
+        if len(tokens) != n_cols:
+            raise EmaFormatError(path, f"expected {n_cols} columns, got {len(tokens)}", line=number)
+        for col, token in enumerate(tokens, start=1):
+            if not is_plain_number(token):
+                raise EmaFormatError(path, f"column {col}: {token[:20]!r} is not a number", line=number)
+    raise EmaFormatError(path, "unreadable numbers", line=first_line)

@@ -14,13 +14,17 @@ axis NDI's coil really lies along is UNVERIFIED.
 
 from __future__ import annotations
 
+import io
 import os
+import re
+import warnings
 from collections import Counter
 from typing import Any
 
 import numpy as np
 
 from ._files import read_input
+from ._scan import is_plain_number
 from .axes import normalize, quaternion_to_matrix, to_canonical
 from .errors import EmaFormatError
 from .recording import Recording, finite_rows
@@ -52,29 +56,40 @@ def _check_header(tokens: list[str], path: str | os.PathLike) -> int:
     return n_groups
 
 
-def _parse_rows(lines: list[tuple[int, str]], n_cols: int, path: str | os.PathLike) -> np.ndarray:
-    """Data lines → float64 ``(F, n_cols)``; empty fields become NaN."""
-    tokens: list[str] = []
-    for number, line in lines:
-        fields = line.split("\t")
-        if len(fields) != n_cols:
-            raise EmaFormatError(path, f"expected {n_cols} tab-separated columns, got {len(fields)}", line=number)
-        tokens.extend(f if f.strip() else "nan" for f in fields)
+_BLANK_LINE = re.compile(r"(?m)^[ \t\r\f\v]*(?:\n|\Z)")
+_EMPTY_FIELD = re.compile(r"(?m)(?<=\t)(?=\t|\r?$)|^(?=\t)")
+
+
+def _parse_rows(body: str, lines: list[int], n_cols: int, path: str | os.PathLike) -> np.ndarray:
+    """Data lines → float64 ``(F, n_cols)``; empty fields become NaN.
+
+    ``body`` is the text after the header line (line 2 on) and ``lines`` the
+    numbers of its non-blank lines.  numpy's C parser reads the rows (empty fields filled
+    with ``nan``); when it fails the lines are walked to name the first bad one.
+    """
+    filled = _EMPTY_FIELD.sub("nan", _BLANK_LINE.sub("", body))
     try:
-        return np.array(tokens, dtype=np.float64).reshape(len(lines), n_cols)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "empty input file": checked below
+            values = np.loadtxt(io.StringIO(filled), dtype=np.float64, delimiter="\t", comments=None, ndmin=2)
+        if values.shape == (len(lines), n_cols) or (not lines and values.size == 0):
+            return values.reshape(len(lines), n_cols)
     except ValueError:
         pass
-    for row, (number, _) in enumerate(lines):
-        for col in range(n_cols):
-            token = tokens[row * n_cols + col]
-            try:
-                float(token)
-            except ValueError:
-                raise EmaFormatError(path, f"column {col + 1}: {token[:20]!r} is not a number", line=number) from None
-    raise EmaFormatError(path, "unreadable numbers")  # pragma: no cover - numpy and float() agree
+    del filled
+    for number, line in enumerate(body.split("\n"), start=2):
+        if not line.strip():
+            continue
+        fields = line.rstrip("\r").split("\t")
+        if len(fields) != n_cols:
+            raise EmaFormatError(path, f"expected {n_cols} tab-separated columns, got {len(fields)}", line=number)
+        for col, field in enumerate(fields, start=1):
+            if field.strip() and not is_plain_number(field):
+                raise EmaFormatError(path, f"column {col}: {field[:20]!r} is not a number", line=number)
+    raise EmaFormatError(path, "unreadable numbers", line=lines[0] if lines else 1)
 
 
-def _sensor_names(ids: np.ndarray, lines: list[tuple[int, str]], path: str | os.PathLike) -> list[str]:
+def _sensor_names(ids: np.ndarray, lines: list[int], path: str | os.PathLike) -> list[str]:
     """``S<id>`` per group from the Id column ``ids`` (F, G); ids must be constant and unique."""
     names = []
     for g in range(ids.shape[1]):
@@ -86,11 +101,11 @@ def _sensor_names(ids: np.ndarray, lines: list[tuple[int, str]], path: str | os.
         first = column[known[0]]
         if first < 0 or first != int(first):
             raise EmaFormatError(path, f"sensor Id {first!r} is not a non-negative integer",
-                                 line=lines[known[0]][0])
+                                 line=lines[known[0]])
         differs = known[column[known] != first]
         if differs.size:
             raise EmaFormatError(path, f"sensor group {g + 1}: Id changes from {int(first)} to "
-                                 f"{column[differs[0]]:g}", line=lines[differs[0]][0])
+                                 f"{column[differs[0]]:g}", line=lines[differs[0]])
         names.append(f"S{int(first)}")
     dupes = sorted(n for n, k in Counter(names).items() if k > 1)
     if dupes:
@@ -126,16 +141,18 @@ def read_ndi_tsv(
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise EmaFormatError(path, "not UTF-8 text", offset=exc.start) from None
-    all_lines = text.split("\n")
-    header = all_lines[0].rstrip("\r").split("\t")
+    first, _, body = text.partition("\n")
+    header = first.rstrip("\r").split("\t")
     n_groups = _check_header(header, path)
-    lines = [(n, ln.rstrip("\r")) for n, ln in enumerate(all_lines[1:], start=2) if ln.strip()]
-    values = _parse_rows(lines, len(header), path)
+    del data, text
+    lines = [n for n, ln in enumerate(body.split("\n"), start=2) if ln.strip()]  # numbers of the data lines
+    values = _parse_rows(body, lines, len(header), path)
+    del body
 
     times = values[:, 0]
     bad_time = np.flatnonzero(~np.isfinite(times))
     if bad_time.size:
-        raise EmaFormatError(path, "AudioTime[s] is missing", line=lines[bad_time[0]][0])
+        raise EmaFormatError(path, "AudioTime[s] is missing", line=lines[bad_time[0]])
     dropped = False
     with np.errstate(all="ignore"):
         steps = np.diff(times)
@@ -147,12 +164,12 @@ def read_ndi_tsv(
     if np.any(steps <= 0):
         at = int(np.flatnonzero(steps <= 0)[0]) + 1
         raise EmaFormatError(path, f"AudioTime[s] does not increase ({times[at - 1]:g} then {times[at]:g})",
-                             line=lines[at][0])
+                             line=lines[at])
     rate = _DEFAULT_RATE
     if steps.size:
         step = float(np.median(steps))
         if not 1e-6 <= step < np.inf:
-            raise EmaFormatError(path, f"implausible median AudioTime step {step:g} s", line=lines[0][0])
+            raise EmaFormatError(path, f"implausible median AudioTime step {step:g} s", line=lines[0])
         rate = float(round(1.0 / step)) or _DEFAULT_RATE  # steps > 2 s: nominal rate, times stay exact
 
     groups = values[:, 3:].reshape(len(lines), n_groups, 9)
