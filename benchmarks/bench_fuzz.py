@@ -7,8 +7,10 @@ Carstens text table and AG500/AG50x amplitude files) ``--mutants`` seeded
 mutants, each written under its seed's file name and read with
 ``read_recording``, once timed and once under tracemalloc (peak bytes of that
 reading).  Prints per format: mutants/s, readings that gave a Recording or an
-EmaFormatError, untyped errors (anything else), max read time, max memory,
-and how many readings broke issue 13's bounds (1 s; 10 x file size + 50 MB).
+EmaFormatError, untyped errors (anything else), max read time (wall clock and
+process CPU time: on a shared machine the wall clock also counts other jobs),
+max memory, and how many readings broke issue 13's bounds (1 s of CPU; 10 x
+file size + 50 MB).
 
 Crafted: the issue's files (BVH with 1,000 same-name, 100,000 unique and
 1,000-deep nodes; EST ascii with a 1 MB token; NumChannels 1,000,000; NDI with
@@ -74,15 +76,15 @@ def fuzz_format(name_blobs: list[tuple[str, bytes]], n_mutants: int, tmp: Path, 
     corpus = _corpus()
     per_seed = -(-n_mutants // len(name_blobs))
     stats = {"mutants": 0, "ok": 0, "format error": 0, "untyped": 0, "examples": [], "max_s": 0.0,
-             "max_peak": 0, "over_time": 0, "over_memory": 0, "seconds": 0.0}
+             "max_cpu": 0.0, "max_peak": 0, "over_time": 0, "over_memory": 0, "seconds": 0.0}
     for i, (name, data) in enumerate(name_blobs):
         rng = np.random.default_rng(seed + i)
         path = tmp / name
         for label, blob in islice(corpus.mutants(data, rng), per_seed):
             path.write_bytes(blob)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             outcome = read_once(path)
-            elapsed = time.perf_counter() - t0
+            elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
             peak = traced(path)
             stats["mutants"] += 1
             stats["seconds"] += elapsed
@@ -93,8 +95,9 @@ def fuzz_format(name_blobs: list[tuple[str, bytes]], n_mutants: int, tmp: Path, 
                 if len(stats["examples"]) < 5:
                     stats["examples"].append(f"{name} {label}: {outcome}")
             stats["max_s"] = max(stats["max_s"], elapsed)
+            stats["max_cpu"] = max(stats["max_cpu"], cpu)
             stats["max_peak"] = max(stats["max_peak"], peak)
-            stats["over_time"] += elapsed > TIME_LIMIT_S
+            stats["over_time"] += cpu > TIME_LIMIT_S
             stats["over_memory"] += peak > _memory_limit(len(blob))
     return stats
 
@@ -179,7 +182,7 @@ def crafted_cases(tmp: Path) -> list[tuple[str, str, bytes]]:
 
 
 def run_crafted(tmp: Path) -> None:
-    print(f"\n{'crafted file':38s} {'size':>9s} {'seconds':>8s} {'peak MB':>8s}  outcome")
+    print(f"\n{'crafted file':38s} {'size':>9s} {'seconds':>8s} {'peak MB':>8s}  outcome", flush=True)
     for title, name, data in crafted_cases(tmp):
         path = tmp / name
         path.write_bytes(data)
@@ -192,7 +195,8 @@ def run_crafted(tmp: Path) -> None:
         note = ""
         if "100,000" in title and "BVH" in title:
             note = "  (target < 2 s: " + ("met" if min(times) < 2.0 else "MISSED") + ")"
-        print(f"{title:38s} {len(data) / 1e6:7.2f}MB {min(times):8.3f} {peak / 2**20:8.1f}  {outcome}{note}")
+        print(f"{title:38s} {len(data) / 1e6:7.2f}MB {min(times):8.3f} {peak / 2**20:8.1f}  {outcome}{note}",
+              flush=True)
 
 
 def main() -> None:
@@ -210,17 +214,19 @@ def main() -> None:
         if not args.no_crafted:
             run_crafted(tmp)
         print(f"\n{'format':14s} {'mutants':>8s} {'mut/s':>7s} {'read':>6s} {'EmaFmtErr':>9s} {'untyped':>7s} "
-              f"{'max ms':>7s} {'max MB':>7s} {'>1 s':>5s} {'>mem':>5s}")
+              f"{'max ms':>7s} {'cpu ms':>7s} {'max MB':>7s} {'>1 s':>5s} {'>mem':>5s}")
         examples = []
         for fmt in wanted:
             s = fuzz_format(seeds[fmt], args.mutants, tmp, args.seed)
             rate = s["mutants"] / s["seconds"] if s["seconds"] else float("inf")
             print(f"{fmt:14s} {s['mutants']:8d} {rate:7.0f} {s['ok']:6d} {s['format error']:9d} {s['untyped']:7d} "
-                  f"{1000 * s['max_s']:7.1f} {s['max_peak'] / 2**20:7.2f} {s['over_time']:5d} {s['over_memory']:5d}",
+                  f"{1000 * s['max_s']:7.1f} {1000 * s['max_cpu']:7.1f} {s['max_peak'] / 2**20:7.2f} "
+                  f"{s['over_time']:5d} {s['over_memory']:5d}",
                   flush=True)
             examples += s["examples"]
-        print("\nmut/s: timed readings per second (the traced second reading not counted); max MB: tracemalloc peak "
-              "of one reading; >mem: readings above 10 x file size + 50 MB")
+        print("\nmut/s: timed readings per second (the traced second reading not counted); max ms / cpu ms: "
+              "slowest reading, wall clock / process CPU; max MB: tracemalloc peak of one reading; >1 s: readings "
+              "over 1 s of CPU; >mem: readings above 10 x file size + 50 MB")
         for line in examples:
             print("untyped:", line)
 
