@@ -95,12 +95,15 @@ def _sniff_headerless(p: Path, head: bytes, size: int) -> str:
         record, shape, check, what, kind = _AG500_AMP_RECORD, (12, 6), amplitudes_implausible, "ag500-amp", ".amp"
     else:
         record, shape, check, what, kind = _AG500_POS_RECORD, (12, 7), ag500_implausible, "ag500-pos", ".pos"
-    if size % record:
-        raise _not_recognised(p, head, f"a headerless AG500 {kind} is a whole number of {record}-byte frames "
-                              f"(12 channels x {shape[1]} float32), but {size} bytes leave {size % record} over")
     frames = np.frombuffer(head, dtype="<f4", count=len(head) // record * record // 4).reshape(-1, *shape)
     with np.errstate(invalid="ignore"):  # signalling NaNs
-        found = check(frames.astype(np.float64))
+        found = check(frames.astype(np.float64)) if len(frames) else ("shorter than one frame", 0)
+    if size % record:
+        whole = (f"a headerless AG500 {kind} is a whole number of {record}-byte frames (12 channels x "
+                 f"{shape[1]} float32), but {size} bytes leave {size % record} over")
+        if found is None:  # plausible frames: a truncated AG500 file
+            raise EmaFormatError(p, whole, offset=size - size % record)
+        raise _not_recognised(p, head, whole)
     if found is not None:
         why, offset = found
         raise EmaFormatError(p, f"not a recognised EMA file: the content looks like "

@@ -432,6 +432,10 @@ def test_10_zeros_and_late_garbage_are_refused_real_ag500_is_read(tmp_path, fixt
     assert err.value.offset == ((raw.shape[0] - 1) * 12 + 4) * 28
     assert read_pos(path).n_frames == 5 * raw.shape[0]  # read as AG500 on purpose: allowed
     assert read_recording(fixtures_dir / "synthetic_ag500.pos").n_frames == raw.shape[0]
+    path.write_bytes(good[:-100])  # a truncated AG500 file is named as one, with the partial frame
+    with pytest.raises(EmaFormatError, match="336-byte frames") as err:
+        read_recording(path)
+    assert err.value.offset == len(good) - 336 and "not a recognised" not in str(err.value)
 
 
 def test_10_an_ag500_file_that_starts_like_gzip_is_still_ag500(tmp_path, fixtures_dir):
