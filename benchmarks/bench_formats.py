@@ -114,7 +114,9 @@ def main() -> None:
         mb = est.stat().st_size / 1e6
         rows.append(("write_est (binary)", f"{mb:.0f} MB", t, peak, ""))
         _, t, peak = measure(read_est_track, est, repeat=3)
-        rows.append(("read_est_track (binary)", f"{mb:.0f} MB", t, peak, f"{mb / t:.0f} MB/s (target >= 500)"))
+        ref = fromfile_seconds(est)
+        rows.append(("read_est_track (binary)", f"{mb:.0f} MB", t, peak,
+                     f"{mb / t:.0f} MB/s (target >= 500); np.fromfile {mb / ref:.0f} MB/s ({t / ref:.1f}x)"))
         text_rec = rec.frames(slice(0, int(args.text_minutes * 60 * rec.sample_rate)))
         rows += reading_rows(rec, text_rec, tmp, est)
 
