@@ -180,7 +180,7 @@ def solve_amplitudes(
     usable = finite & ~inactive[None, :] & ~weak
     if not usable.any():
         message = "no usable amplitudes: all non-finite, zero or too weak for a sensor in the volume"
-        raise ValueError(message) if path is None else EmaFormatError(path, message)
+        raise ValueError(message) if path is None else EmaFormatError(path, message, offset=0)
     starts = None if start is None else _start_poses(start, n_coils)
     res = track(np.where(usable[..., None], a, 0.0), k, usable, opts, start=starts)
 
@@ -204,7 +204,8 @@ def solve_amplitudes(
                                                                             return_counts=True), strict=True)},
     }
     rec = _to_recording(raw, float(sample_rate), source="carstens-ag500-amp", meta=meta,
-                        channel_names=dict(enumerate(names, start=1)), rms_max=None, drop_inactive=drop_inactive)
+                        channel_names=dict(enumerate(names, start=1)), rms_max=None, drop_inactive=drop_inactive,
+                        path=path)
     keep = [names.index(c) for c in rec.coils]
     rec.meta["extra"]["status"] = res.status[:, keep].astype(np.int64)
     return rec
@@ -215,16 +216,19 @@ def solve_amplitude_file(
     calibration: PathLike | np.ndarray | None = None,
     *,
     channel_names: Any = None,
+    check_values: bool = False,
     **options: Any,
 ) -> Recording:
     """Read a Carstens ``.amp`` (:func:`~.carstens.read_amplitudes`) and solve it (:func:`solve_amplitudes`).
 
     AG500 files only: AG50x files (9 transmitters) raise :class:`EmaFormatError`.
-    Bad calibration or unusable amplitudes raise before anything is computed.
+    Bad calibration or unusable amplitudes raise before anything is computed;
+    ``check_values=True`` also refuses values no coil gives (what
+    :func:`~.readers.read_recording` asks for, as the file has no header).
     """
-    amps = read_amplitudes(path)
+    amps = read_amplitudes(path, check_values=check_values)
     if amps.n_transmitters != _AG500_TX:
-        raise EmaFormatError(path, _AG501_MESSAGE)
+        raise EmaFormatError(path, _AG501_MESSAGE, line=1)
     if channel_names is not None:
         options.setdefault("coil_names", channel_names)
     return solve_amplitudes(amps, calibration, path=path, **options)
