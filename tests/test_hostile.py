@@ -398,10 +398,12 @@ def test_10_other_kinds_of_file_are_named(tmp_path, kind):
     for suffix in (f".{kind}", ".pos", ".ema"):
         path = tmp_path / f"file{suffix}"
         path.write_bytes(data)
-        if kind == "mat" and suffix == f".{kind}":
-            # MATLAB files may get a reader of their own; it must never be AG500
+        if kind == "mat":
+            # MATLAB files have a reader of their own (MVIEW structs), whatever the name; never AG500
             with pytest.raises(EmaFormatError):
                 read_pos(path, check_values=True)
+            with pytest.raises(EmaFormatError, match=r"\(byte \d+\): .*MAT-file"):
+                read_recording(path)
             continue
         with pytest.raises(EmaFormatError, match=f"not a recognised EMA file: the content looks like {looks}"):
             read_recording(path)
