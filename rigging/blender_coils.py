@@ -36,6 +36,7 @@ __all__ = [
     "objects_by_role",
     "recording_collections",
     "recording_info",
+    "rekey_recording",
     "remove_recording",
 ]
 
@@ -169,6 +170,72 @@ def _rename_clean(collection: bpy.types.Collection, name: str, action: bpy.types
 
 
 # ----------------------------------------------------------------- add_recording
+def _key_values(rec: Recording, scale: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """Positions (Blender units) and swing quaternions per sample and coil, invalid samples held."""
+    positions = keys.hold_invalid(rec.positions, rec.valid) * scale
+    quats = None
+    if rec.orientations is not None:
+        axes = keys.hold_invalid(rec.orientations, rec.valid)
+        axes[:, keys.never_valid(rec.valid)] = (0.0, 0.0, 1.0)
+        quats = keys.swing_quaternions(axes)
+    return positions, quats
+
+
+def _key_coil(ob: bpy.types.Object, c: int, coil: str, rec: Recording, positions: np.ndarray,
+              quats: np.ndarray | None, frames: np.ndarray, action: bpy.types.Action) -> None:
+    """Key coil ``c`` of ``rec`` on ``ob``: location, swing quaternion, ``ema_valid`` (bulk writes)."""
+    ob[VALID_PROP] = 1
+    ob.location = positions[0, c]
+    held = ~rec.valid[:, c]
+    bag = new_channels(ob, action, f"EMA {coil}")
+    group = f"EMA {coil}"
+    for i in range(3):
+        write_fcurve(bag, "location", i, frames, positions[:, c, i], held=held, group=group)
+    if quats is not None:
+        ob.rotation_quaternion = quats[0, c]
+        for i in range(3):  # z stays 0 for a swing away from +Z
+            write_fcurve(bag, "rotation_quaternion", i, frames, quats[:, c, i], held=held, group=group)
+    steps = keys.change_points(rec.valid[:, c])
+    write_fcurve(bag, f'["{VALID_PROP}"]', 0, frames[steps], rec.valid[steps, c].astype(np.float64),
+                 interpolation=_CONSTANT, group=group)
+
+
+def rekey_recording(collection: bpy.types.Collection, rec: Recording, frames: np.ndarray) -> None:
+    """Replace the coils' keys of a recording collection with ``rec``'s positions (same coils and samples).
+
+    Used to move a raw recording into the head frame in place: the collection and
+    its coil objects stay (so references to them stay valid), only their animation
+    changes (one new action, the old one removed), and the collection's metadata
+    says the recording is now head-corrected.  Coils never valid before keep their keys.
+    """
+    info = recording_info(collection)
+    scale = float(info.get("scale_m_per_mm", 0.001))
+    coil_obs = find_coils(collection)
+    positions, quats = _key_values(rec, scale)
+    name = str(info.get("name", collection.name))
+    old = {ob.animation_data.action for ob in coil_obs.values()
+           if ob.animation_data is not None and ob.animation_data.action is not None}
+    action = bpy.data.actions.new(f"EMA {name}")
+    action["ema_recording"] = name
+    frames = np.asarray(frames, dtype=float)
+    for c, coil in enumerate(rec.coils):
+        ob = coil_obs.get(coil)
+        if ob is None or ob.get("ema_never_valid") or not rec.valid[:, c].any():
+            continue
+        if ob.animation_data is not None:
+            ob.animation_data.action = None
+        _key_coil(ob, c, coil, rec, positions, quats, frames, action)
+    for a in old:
+        if a.users == 0:
+            bpy.data.actions.remove(a)
+    action.name = f"EMA {name}"
+    meta = keys.recording_metadata(rec, name, {c: str(ob.get("ema_role", "")) for c, ob in coil_obs.items()},
+                                   scale)
+    for key in ("head_corrected", "head_correction", "invalid_fraction", "invalid_fraction_per_coil"):
+        info[key] = meta[key]
+    collection["ema_recording"] = info
+
+
 def add_recording(
     rec: Recording,
     *,
@@ -194,12 +261,7 @@ def add_recording(
     roles = _check_roles(roles, rec.coils)
     render = scene.render
     frames = keys.scene_frames(rec.times, render.fps, render.fps_base, frame_start)
-    positions = keys.hold_invalid(rec.positions, rec.valid) * scale
-    quats = None
-    if rec.orientations is not None:
-        axes = keys.hold_invalid(rec.orientations, rec.valid)
-        axes[:, keys.never_valid(rec.valid)] = (0.0, 0.0, 1.0)
-        quats = keys.swing_quaternions(axes)
+    positions, quats = _key_values(rec, scale)
     dead = keys.never_valid(rec.valid)
     invalid = rec.invalid_fraction()
     old = _collections_named(name)
@@ -222,20 +284,7 @@ def add_recording(
                 ob["ema_never_valid"] = bool(dead[c])
                 ob.hide_viewport = ob.hide_render = bool(dead[c])
                 continue
-            ob[VALID_PROP] = 1
-            ob.location = positions[0, c]
-            held = ~rec.valid[:, c]
-            bag = new_channels(ob, action, f"EMA {coil}")
-            group = f"EMA {coil}"
-            for i in range(3):
-                write_fcurve(bag, "location", i, frames, positions[:, c, i], held=held, group=group)
-            if quats is not None:
-                ob.rotation_quaternion = quats[0, c]
-                for i in range(3):  # z stays 0 for a swing away from +Z
-                    write_fcurve(bag, "rotation_quaternion", i, frames, quats[:, c, i], held=held, group=group)
-            steps = keys.change_points(rec.valid[:, c])
-            write_fcurve(bag, f'["{VALID_PROP}"]', 0, frames[steps], rec.valid[steps, c].astype(np.float64),
-                         interpolation=_CONSTANT, group=group)
+            _key_coil(ob, c, coil, rec, positions, quats, frames, action)
     except BaseException:
         for block in reversed(created):
             _remove_id(block)

@@ -38,7 +38,7 @@ from .blender_coils import find_coils, recording_info
 from .evaluate import evaluate_tracking, nearest_vertices, plot_tracking, write_json
 from .export import resolve_rig
 from .rig_read import recording_from_collection
-from .roles import TONGUE_ROLES
+from .roles import ALL_TONGUE_ROLES
 
 __all__ = ["MAX_SAMPLES", "OFFSET_PROP", "RESULT_PROP", "Tracking", "evaluate_rig", "sample_rig", "save_evaluation",
            "store_result"]
@@ -157,7 +157,7 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
     s = float(info.get("scale_m_per_mm", rig.scale))
     rec, all_frames = recording_from_collection(coll, scene)
     idx = _pick_samples(len(all_frames), frames)
-    roles = {r: c for r, c in rig.spec.roles.items() if r in TONGUE_ROLES}
+    roles = {r: c for r, c in rig.spec.roles.items() if r in ALL_TONGUE_ROLES}
     with_jaw = jaw and rig.jaw_pivot is not None and rig.mandible is not None and "jaw" in rig.spec.roles
     if with_jaw:
         roles["jaw"] = rig.spec.roles["jaw"]

@@ -92,9 +92,9 @@ def blend_file_meshes(path: str, names: Sequence[str], *, scale_mm: float = 1.0,
 
 def remove_ids(created: Sequence[bpy.types.ID]) -> None:
     """Delete data-blocks made by a failed build (objects first, then their data, then collections)."""
-    order = {"Object": 0, "Mesh": 1, "Curve": 1, "Armature": 1, "Collection": 2}
+    order = {"Object": 0, "Mesh": 1, "Curve": 1, "Armature": 1, "Action": 1, "Collection": 2}
     pools = {"Object": "objects", "Mesh": "meshes", "Curve": "curves", "Armature": "armatures",
-             "Collection": "collections"}
+             "Action": "actions", "Collection": "collections"}
     alive = []
     for block in created:
         try:

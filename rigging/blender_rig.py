@@ -5,11 +5,17 @@ Layout (all in the child collection ``EMA rig <recording>`` of the recording's c
 * ``EMA hook <coil>``: one empty per tongue coil copying the coil's location
   only (COPY_LOCATION), so hooked points translate with the coil and never turn
   with its orientation;
-* ``EMA jaw hinge``: an empty on the hinge with LOCKED_TRACK (Y at the jaw
-  coil, X locked): a pure rotation about the hinge axis, no Python drivers.
-  Its angle is ``jaw_angle`` of the coil, near ±180° (the incisor lies in
-  front of the hinge, +Y points back), so the mandible is parented with the
-  inverse of the pivot's bind-frame matrix and only the change turns it;
+* ``EMA jaw hinge``: an empty on the hinge that carries the mandible.  With
+  ``jaw="full"`` (default) it is keyed per sample (:func:`.jaw.jaw_motion`):
+  rotation about x by the opening angle and the translation that brings the
+  mandible's incisor point onto the jaw coil (condylar glide, lateral shift).
+  With ``jaw="hinge"`` it has LOCKED_TRACK (Y at the jaw coil, X locked): a pure
+  rotation about the hinge axis, whose angle is ``jaw_angle`` of the coil near
+  ±180° (the incisor lies in front of the hinge, +Y points back).  Either way
+  the mandible is parented with the inverse of the pivot's bind-frame matrix,
+  so only the change moves it, and no Python drivers are involved.  The mandible
+  carries the keyed custom properties ``ema_jaw_opening_deg``,
+  ``ema_jaw_protrusion_mm`` and ``ema_jaw_lateral_mm`` to plot in the Graph Editor;
 * ``EMA tongue curve 1…4`` (``tongue_curve="segments"``: one cubic NURBS per
   gap between through points, ends hooked to the coils) or ``EMA tongue curve``
   (``"single"``), HOOK modifiers with the inverse taken at the bind frame;
@@ -38,18 +44,23 @@ import numpy as np
 
 from ..ema_bvh.recording import Recording
 from . import blender_parts as parts
-from .blender_coils import _remove_collection_tree, add_recording, find_coils, recording_info
+from .blender_anim import new_channels, write_fcurve
+from .blender_coils import _remove_collection_tree, add_recording, find_coils, recording_info, rekey_recording
 from .blender_collision import add_collision
+from .head_frame import HeadCorrection, correct_for_rig
 from .hinge import HingeFit
 from .procedural import uv_sphere
 from .rig_plan import Mesh, RigPlan, plan_rig
 from .rig_read import default_spec, recording_from_collection, sample_frames
-from .roles import TONGUE_ROLES
+from .roles import ALL_TONGUE_ROLES
 from .spec import RigSpec
 
-__all__ = ["Rig", "build_rig", "find_rig", "remove_rig", "rig_collections"]
+#: Keyed custom properties of the mandible (the jaw's decomposition, for plotting).
+JAW_PROPS = ("ema_jaw_opening_deg", "ema_jaw_protrusion_mm", "ema_jaw_lateral_mm")
 
-_HOOK_ORDER = ("jaw", "tongue_dorsum", "tongue_blade", "tongue_tip")  # jaw first: see add_hooks
+__all__ = ["JAW_PROPS", "Rig", "build_rig", "find_rig", "remove_rig", "rig_collections"]
+
+_HOOK_ORDER = ("jaw", *ALL_TONGUE_ROLES[::-1])  # jaw first: see add_hooks
 
 
 @dataclasses.dataclass
@@ -71,6 +82,7 @@ class Rig:
     bind_scene_frame: float = 0.0  # the scene frame (with subframe) of the bind sample
     scale: float = 0.001  # Blender units per mm
     notes: list[str] = dataclasses.field(default_factory=list)
+    head_correction: HeadCorrection | None = None  # what was done to the recording before rigging
 
 
 def rig_collections(recording_collection: bpy.types.Collection) -> list[bpy.types.Collection]:
@@ -109,39 +121,57 @@ def build_rig(recording_collection: bpy.types.Collection | Recording, spec: RigS
     if bpy.context.mode != "OBJECT" and bpy.context.active_object is not None:
         bpy.ops.object.mode_set(mode="OBJECT")
     added = None
+    raw: tuple[Recording, np.ndarray, dict] | None = None
     if isinstance(recording_collection, Recording):
         rec = recording_collection
         spec = spec or RigSpec.from_recording(rec)
+        rec, hc = correct_for_rig(rec, spec.roles, spec.references, enabled=spec.head_correct)
         plan = plan_rig(rec, spec, meshes)  # fails before anything is created
         coll = added = add_recording(rec, scene=scene, roles={c: r for r, c in plan.roles.items()})
         frames = sample_frames(coll, rec, scene)
     else:
         coll = recording_collection
-        if not recording_info(coll):
+        info = recording_info(coll)
+        if not info:
             raise ValueError(f"collection {coll.name!r} is not an EMA recording (no 'ema_recording')")
-        rec, frames = recording_from_collection(coll, scene)
+        rec, frames = recording_from_collection(coll, scene, orientations=True)
         spec = spec or default_spec(coll, rec)
-        plan = plan_rig(rec, spec, meshes)
+        if info.get("head_corrected"):
+            hc = HeadCorrection(False, message=str(info.get("head_correction") or "already head-corrected"))
+            corrected = rec
+        else:
+            corrected, hc = correct_for_rig(rec, spec.roles, spec.references, enabled=spec.head_correct)
+        plan = plan_rig(corrected, spec, meshes)
+        if hc.applied:  # the coils themselves move into the head frame, in place
+            raw = (rec, np.asarray(frames, dtype=float), dict(info))
+            rekey_recording(coll, corrected, frames)
+            rec = corrected
     old = rig_collections(coll)
     created: list[bpy.types.ID] = []
     try:
-        rig, names = _build(coll, plan, float(frames[plan.bind_frame]), scene, created)
+        rig, names = _build(coll, plan, np.asarray(frames, dtype=float), scene, created)
         if spec.collision:  # a modifier and vertex groups on the new tongue: they go with it on failure
             add_collision(rig)
     except BaseException:
         parts.remove_ids(created)
         if added is not None:
             _remove_collection_tree(added)
+        if raw is not None:  # put the uncorrected keys back
+            rekey_recording(coll, raw[0], raw[1])
+            coll["ema_recording"] = raw[2]
         raise
     for c in old:  # the old rig goes only once the new one is complete
         _remove_collection_tree(c)
     for block, name in names:
         block.name = name
+    rig.head_correction = hc
+    rig.collection["ema_head_correction"] = hc.message
     return rig
 
 
-def _build(coll: bpy.types.Collection, plan: RigPlan, bind_frame: float, scene: bpy.types.Scene,
+def _build(coll: bpy.types.Collection, plan: RigPlan, frames: np.ndarray, scene: bpy.types.Scene,
            created: list) -> tuple[Rig, list[tuple[bpy.types.ID, str]]]:
+    bind_frame = float(frames[plan.bind_frame])
     info = recording_info(coll)
     name = str(info.get("name", coll.name))
     s = float(info.get("scale_m_per_mm", 0.001))
@@ -165,7 +195,7 @@ def _build(coll: bpy.types.Collection, plan: RigPlan, bind_frame: float, scene: 
     old_frame, old_sub = scene.frame_current, scene.frame_subframe
     try:
         hooks: dict[str, bpy.types.Object] = {}
-        for role in TONGUE_ROLES:
+        for role in plan.tongue_roles:  # a left-out coil keeps its marker but gets no hook
             coil = plan.roles[role]
             ob = named(parts.new_empty(f"EMA hook {coil}", "hook", name, rig_coll, created, size=1.0 * s),
                        f"EMA hook {coil}")
@@ -179,9 +209,12 @@ def _build(coll: bpy.types.Collection, plan: RigPlan, bind_frame: float, scene: 
             pivot = named(parts.new_empty("EMA jaw hinge", "jaw_pivot", name, rig_coll, created,
                                           display="ARROWS", size=10.0 * s), "EMA jaw hinge")
             pivot.location = plan.hinge.center_mm * s
-            con = pivot.constraints.new("LOCKED_TRACK")
-            con.target = coils[plan.roles["jaw"]]
-            con.track_axis, con.lock_axis = "TRACK_Y", "LOCK_X"
+            if spec.jaw == "hinge":
+                con = pivot.constraints.new("LOCKED_TRACK")
+                con.target = coils[plan.roles["jaw"]]
+                con.track_axis, con.lock_axis = "TRACK_Y", "LOCK_X"
+            else:
+                _key_jaw(pivot, plan, frames, s, name, created)
             targets["jaw"] = pivot
         _goto(scene, bind_frame)
         view_layer.update()
@@ -217,6 +250,8 @@ def _build(coll: bpy.types.Collection, plan: RigPlan, bind_frame: float, scene: 
             view_layer.update()
             mandible.parent = pivot
             mandible.matrix_parent_inverse = pivot.matrix_world.inverted()
+            if plan.jaw_motion is not None:
+                _key_jaw_props(mandible, plan, frames, name, created)
         maxilla = named(parts.new_mesh_object("EMA maxilla", "maxilla", name, plan.maxilla_vertices_mm * s,
                                               plan.maxilla_faces, rig_coll, created), "EMA maxilla")
         markers = _markers(coils, spec, name, s, rig_coll, created, named) if spec.markers else {}
@@ -230,11 +265,41 @@ def _build(coll: bpy.types.Collection, plan: RigPlan, bind_frame: float, scene: 
         rig_coll["ema_hinge_fallback"] = bool(plan.hinge.fallback)
         rig_coll["ema_hinge_reason"] = plan.hinge.reason
         rig_coll["ema_rig_notes"] = "\n".join(plan.notes)
+        rig_coll["ema_jaw_mode"] = spec.jaw
+        rig_coll["ema_tongue_roles"] = list(plan.tongue_roles)
     finally:
         _goto(scene, old_frame + old_sub)
     rig = Rig(rig_coll, arm_ob, curves, tongue, mandible, maxilla, pivot, markers, spec, plan.bind_frame,
               plan.hinge, hooks, bind_frame, s, list(plan.notes))
     return rig, names
+
+
+def _key_jaw(pivot: bpy.types.Object, plan: RigPlan, frames: np.ndarray, s: float, name: str,
+             created: list) -> None:
+    """Key the pivot per sample: location = hinge + translation, rotation x = opening angle (bulk writes)."""
+    motion = plan.jaw_motion
+    action = bpy.data.actions.new(f"EMA jaw {name}")
+    created.append(action)
+    bag = new_channels(pivot, action, "EMA jaw hinge")
+    loc = (motion.hinge_mm + motion.translation_mm) * s
+    held = ~motion.valid
+    for i in range(3):
+        write_fcurve(bag, "location", i, frames, loc[:, i], held=held, group="EMA jaw")
+    write_fcurve(bag, "rotation_euler", 0, frames, np.radians(motion.opening_deg), held=held, group="EMA jaw")
+
+
+def _key_jaw_props(mandible: bpy.types.Object, plan: RigPlan, frames: np.ndarray, name: str,
+                   created: list) -> None:
+    """The mandible's plottable jaw values: opening (deg), protrusion and lateral shift (mm), keyed per sample."""
+    motion = plan.jaw_motion
+    values = (motion.opening_deg, motion.protrusion_mm, motion.lateral_mm)
+    action = bpy.data.actions.new(f"EMA jaw values {name}")
+    created.append(action)
+    for prop, v in zip(JAW_PROPS, values, strict=True):
+        mandible[prop] = float(v[plan.bind_frame])
+    bag = new_channels(mandible, action, "EMA mandible")
+    for prop, v in zip(JAW_PROPS, values, strict=True):
+        write_fcurve(bag, f'["{prop}"]', 0, frames, np.asarray(v, dtype=float), held=~motion.valid, group="EMA jaw")
 
 
 def _markers(coils: dict[str, bpy.types.Object], spec: RigSpec, name: str, s: float,

@@ -108,15 +108,23 @@ def build_scene(rec: Recording, spec: RigSpec | None = None, *, name: str | None
                 ) -> tuple[bpy.types.Collection, Any]:
     """Add ``rec`` as a recording collection and build its rig; returns (recording collection, Rig).
 
-    If the rig cannot be built, the recording added for it is removed again.
+    The recording is head-corrected first as ``spec`` says (:func:`.head_frame.correct_for_rig`,
+    the step :func:`.blender_rig.build_rig` takes for a raw collection), so the collection holds
+    the coils the rig follows.  If the rig cannot be built, the recording added for it is removed again.
     """
     from .blender_coils import remove_recording
     from .blender_rig import build_rig
+    from .head_frame import correct_for_rig
+    from .spec import RigSpec
 
     scene = scene or bpy.context.scene
+    spec = spec or RigSpec.from_recording(rec)
+    rec, hc = correct_for_rig(rec, spec.roles, spec.references, enabled=spec.head_correct)
     collection = add_recording(rec, scene=scene, name=name, set_frame_range=set_frame_range)
     try:
-        return collection, build_rig(collection, spec, scene=scene)
+        rig = build_rig(collection, spec, scene=scene)
+        rig.head_correction = hc
+        return collection, rig
     except BaseException:
         remove_recording(recording_info(collection)["name"])
         raise

@@ -18,7 +18,7 @@ from typing import Any
 
 from .spec import RigSpec
 
-__all__ = ["add_build", "add_demo", "parse_axes", "parse_units", "spec_from_args"]
+__all__ = ["add_build", "add_demo", "parse_axes", "parse_units", "print_head_correction", "spec_from_args"]
 
 _PARTS = ("tongue", "maxilla", "mandible")
 _LAYOUTS = ("mngu0", "mocha", "artk", "generic")
@@ -111,15 +111,27 @@ def _add_spec_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--skin-weights", choices=("arc", "envelope"), help="tongue mesh weighting")
     p.add_argument("--no-collision", dest="collision", action="store_false", default=None,
                    help="let the tongue pass through the maxilla (default: a Shrinkwrap keeps it out)")
+    p.add_argument("--jaw", dest="jaw_mode", choices=("full", "hinge"),
+                   help="full: the mandible rotates about the hinge and translates so its incisor follows the "
+                        "jaw coil (default); hinge: rotation about the hinge only")
+    p.add_argument("--head-correct", dest="head_correct", action=argparse.BooleanOptionalAction, default=None,
+                   help="remove head motion with the head reference coils and align to the occlusal frame "
+                        "before rigging, when the recording has them (default: yes)")
+    p.add_argument("--leave-out", metavar="ROLE",
+                   help="build the rig without hooking this tongue coil (T2, tongue_blade, …); the coil is "
+                        "still shown, and evaluate measures how well the mesh predicts it")
 
 
 def spec_from_args(args: argparse.Namespace, rec: Any) -> RigSpec:
     """The RigSpec for ``rec`` that the parsed ``build`` flags describe (unset flags: defaults)."""
-    from .roles import load_references_toml, load_roles_toml, parse_roles
+    from .roles import REFERENCE_PRESETS, load_references_toml, load_roles_toml, parse_roles
 
     fields: dict[str, Any] = {}
     if args.roles:
         fields["roles"] = parse_roles(args.roles)
+        preset = args.roles.strip().lower()
+        if preset in REFERENCE_PRESETS:  # a preset brings its head reference coils
+            fields["references"] = tuple(c for c in REFERENCE_PRESETS[preset] if c in rec.coils)
     elif args.roles_file:
         fields["roles"] = load_roles_toml(args.roles_file)
         refs = load_references_toml(args.roles_file)
@@ -138,7 +150,8 @@ def spec_from_args(args: argparse.Namespace, rec: Any) -> RigSpec:
     simple = {"bind_frame": "bind_frame", "chain_bones": "chain_bones", "hinge": "hinge_mm",
               "root_follows_jaw": "root_follows_jaw", "volume_preserve": "volume_preserve",
               "markers": "markers", "marker_radius": "marker_radius_mm", "tongue_curve": "tongue_curve",
-              "skin_weights": "skin_weights", "collision": "collision"}
+              "skin_weights": "skin_weights", "collision": "collision", "jaw_mode": "jaw",
+              "head_correct": "head_correct", "leave_out": "leave_out"}
     for flag, field in simple.items():
         value = getattr(args, flag)
         if value is not None:
@@ -201,9 +214,17 @@ def _build(args: argparse.Namespace) -> int:
           f"bound at sample {rig.bind_frame}")
     if labels is not None:
         print(f"labels: {len(markers)} timeline markers from {labels}")
+    print_head_correction(rig)
     for note in rig.notes:
         print(f"note: {note}")
     return 0
+
+
+def print_head_correction(rig: Any) -> None:
+    """The log line saying what head correction did before the rig was built."""
+    hc = getattr(rig, "head_correction", None)
+    if hc is not None and hc.message:
+        print(f"head correction: {hc.message}", flush=True)
 
 
 def add_build(subparsers: argparse._SubParsersAction) -> None:

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .cli_build import _NO_BPY, _add_spec_flags, _missing_module, _read, spec_from_args
+from .cli_build import _NO_BPY, _add_spec_flags, _missing_module, _read, print_head_correction, spec_from_args
 
 __all__ = ["add_evaluate", "add_export", "format_result", "rig_from_input"]
 
@@ -22,7 +22,7 @@ _SPEC_FLAGS = ("roles", "roles_file", "tongue", "maxilla", "mandible", "tongue_u
                "mandible_units", "tongue_axes", "maxilla_axes", "mandible_axes",
                "maxilla_frame", "mandible_frame", "bind_frame", "chain_bones",
                "hinge", "root_follows_jaw", "volume_preserve", "markers", "marker_radius", "tongue_curve",
-               "skin_weights", "collision", "layout", "units")
+               "skin_weights", "collision", "layout", "units", "jaw_mode", "head_correct", "leave_out")
 
 
 def _need_bpy(command: str) -> None:
@@ -77,6 +77,7 @@ def rig_from_input(args: argparse.Namespace, command: str) -> Any:
         _, rig = build_scene(rec, spec, name=Path(args.input).stem, scene=scene)
     except ImportError as exc:
         raise _missing_module(exc, command) from None
+    print_head_correction(rig)
     return rig
 
 
@@ -159,8 +160,8 @@ def add_evaluate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", metavar="OUT.png", help="write coil vs vertex trajectories (needs matplotlib)")
     p.add_argument("--samples", type=int, metavar="N",
                    help="evaluate at most N evenly spread samples (default: all up to 4000)")
-    p.add_argument("--jaw", action=argparse.BooleanOptionalAction, default=True,
-                   help="also compare the jaw coil with the mandible (default: yes)")
+    p.add_argument("--no-jaw", dest="jaw", action="store_false", default=True,
+                   help="do not compare the jaw coil with the mandible (default: compare)")
     p.set_defaults(func=_evaluate)
 
 

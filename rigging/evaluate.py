@@ -28,14 +28,14 @@ from typing import Any
 import numpy as np
 
 from ..ema_bvh._atomic import atomic_write
-from .roles import TONGUE_ROLES
+from .roles import ALL_TONGUE_ROLES
 
 __all__ = ["STD_MIN_MM", "evaluate_tracking", "nearest_vertices", "pearson_axes", "plot_tracking", "write_json"]
 
 #: Below this standard deviation (mm) an axis is treated as constant: no correlation defined.
 STD_MIN_MM = 1e-6
 _AXIS_NAMES = ("x: lateral (left +)", "y: front–back (back +)", "z: vertical (up +)")
-_ROLE_ORDER = (*TONGUE_ROLES, "jaw", "lower_lip", "upper_lip", "upper_incisor")
+_ROLE_ORDER = (*ALL_TONGUE_ROLES, "jaw", "lower_lip", "upper_lip", "upper_incisor")
 _ROLE_TITLES = {"tongue_tip": "tongue tip (T1)", "tongue_blade": "tongue blade (T2)",
                 "tongue_dorsum": "tongue dorsum (T3)", "jaw": "jaw (lower incisor)"}
 

@@ -24,7 +24,7 @@ from .hinge import DEFAULT_HINGE_OFFSET_MM, HingeFit, default_hinge, fit_hinge, 
 from .meshes import load_mesh, subdivide_to_edge
 from .placement import TonguePlacement, fit_tongue_placement, place_tongue_mesh
 from .procedural import procedural_mandible, procedural_maxilla, procedural_tongue, uv_sphere
-from .roles import TONGUE_ROLES
+from .roles import MIN_TONGUE_COILS, tongue_roles
 from .tongue_curve import (
     blender_sample_count,
     chain_along_curve,
@@ -81,10 +81,11 @@ __all__ = [
 
 
 def _bind_columns(rec: Recording, roles: Mapping[str, str]) -> list[int]:
-    missing = [r for r in TONGUE_ROLES if r not in roles]
-    if missing:
-        raise ValueError(f"roles {missing} are needed to choose a bind frame; roles given: {sorted(roles)}")
-    names = [roles[r] for r in TONGUE_ROLES] + ([roles["jaw"]] if "jaw" in roles else [])
+    tongue = tongue_roles(roles)
+    if len(tongue) < MIN_TONGUE_COILS:
+        raise ValueError(f"at least {MIN_TONGUE_COILS} tongue roles are needed to choose a bind frame; "
+                         f"roles given: {sorted(roles)}")
+    names = [roles[r] for r in tongue] + ([roles["jaw"]] if "jaw" in roles else [])
     return [rec.index(n) for n in names]
 
 

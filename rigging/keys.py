@@ -129,7 +129,8 @@ def recording_metadata(rec: Recording, name: str, roles: dict[str, str], scale: 
     Keys: name, source (format), file, sample_rate_hz, n_frames, duration_s,
     time_start_s (time of scene frame ``frame_start``), coils, roles {coil: role},
     invalid_fraction (all samples), invalid_fraction_per_coil, never_valid,
-    has_orientation, dimensions, scale_m_per_mm (Blender units per mm), source_units.
+    has_orientation, dimensions, scale_m_per_mm (Blender units per mm), source_units,
+    head_corrected (the processing log has a head correction), head_correction (what was done).
     """
     return {
         "name": name,
@@ -148,4 +149,7 @@ def recording_metadata(rec: Recording, name: str, roles: dict[str, str], scale: 
         "dimensions": rec.dimensions,
         "scale_m_per_mm": float(scale),
         "source_units": str(rec.meta.get("units", "mm")),
+        "head_corrected": any(isinstance(st, dict) and st.get("step") == "head_correct"
+                              for st in rec.meta.get("processing", [])),
+        "head_correction": str(rec.meta.get("head_correction", "")),
     }

@@ -21,7 +21,7 @@ import numpy as np
 from ..ema_bvh._atomic import atomic_write
 from ..ema_bvh.errors import EmaFormatError
 from ..ema_bvh.recording import Recording
-from .roles import TONGUE_ROLES, default_roles
+from .roles import ALL_TONGUE_ROLES, default_roles
 
 __all__ = ["load_contour", "palate_contour", "resample_polyline", "save_contour", "upper_envelope", "upper_hull"]
 
@@ -87,8 +87,8 @@ def _tongue_coils(rec: Recording, coils: Sequence[str] | Mapping[str, str] | Non
         med = np.array([np.nanmedian(np.where(rec.valid[:, i, None], rec.positions[:, i], np.nan), axis=0)
                         if rec.valid[:, i].any() else np.full(3, np.nan) for i in range(rec.n_coils)])
         roles = default_roles(rec.coils, med)
-        return [roles[r] for r in TONGUE_ROLES]
-    names = [coils[r] for r in TONGUE_ROLES if r in coils] if isinstance(coils, Mapping) else list(coils)
+        return [roles[r] for r in ALL_TONGUE_ROLES if r in roles]
+    names = [coils[r] for r in ALL_TONGUE_ROLES if r in coils] if isinstance(coils, Mapping) else list(coils)
     if not names:
         raise ValueError("no tongue coils given")
     for c in names:

@@ -33,6 +33,7 @@ from ..ema_bvh.recording import Recording
 from .blender_coils import add_recording, recording_collections, recording_info
 from .blender_rig import Rig, build_rig
 from .blender_scene import add_sound_strip, all_strips, editor_strips, new_scene, set_media_type
+from .head_frame import correct_for_rig
 from .rig_read import recording_from_collection
 from .spec import RigSpec
 
@@ -444,6 +445,7 @@ def render_recording(source: str | os.PathLike | Recording, out_path: str | os.P
     stereo = wav_info(wav).channels > 1 if wav is not None else False
     labs = list(read_labels(labels) if isinstance(labels, str | os.PathLike) else (labels or []))
     spec = spec or RigSpec.from_recording(rec, name=f"EMA {stem}")
+    rec, _ = correct_for_rig(rec, spec.roles, spec.references, enabled=spec.head_correct)  # as build_rig does
     scene = scene if scene is not None else new_scene()
     set_fps(scene, fps)
     coll = add_recording(rec, scene=scene, name=stem)

@@ -27,23 +27,24 @@ from ..ema_bvh.recording import Recording
 from .envelope import arc_length_weights, envelope_radii_from_mesh, envelope_weights
 from .geometry import bind_positions, choose_bind_frame
 from .hinge import HingeFit, default_hinge, fit_hinge, jaw_angle
+from .jaw import JawMotion, jaw_motion
 from .meshes import load_mesh, subdivide_to_edge
 from .placement import TonguePlacement, fit_tongue_placement
 from .procedural import procedural_mandible, procedural_maxilla, procedural_tongue
-from .roles import TONGUE_ROLES, check_roles
+from .roles import MIN_TONGUE_COILS, check_roles, tongue_roles
 from .spec import RigSpec
 from .tongue_curve import (
     chain_along_curve,
     eval_nurbs,
     hook_weights,
     interpolation_matrix,
-    midline_points,
+    midline_through,
     segment_bone_counts,
     segment_control_points,
     segmented_chain,
 )
 
-__all__ = ["N_ROOT", "CurvePlan", "RigPlan", "plan_rig", "through_point_hooks"]
+__all__ = ["N_ROOT", "CurvePlan", "RigPlan", "plan_rig", "snap_surface", "through_point_hooks"]
 
 #: Extrapolated root points in front of T3 on the midline.
 N_ROOT = 2
@@ -76,7 +77,7 @@ class RigPlan:
     roles: dict[str, str]
     bind_frame: int
     bind_mm: dict[str, np.ndarray]  # role -> coil position at the bind frame
-    through_mm: np.ndarray  # (N_ROOT + 3, 3) root ... T3 T2 T1
+    through_mm: np.ndarray  # (N_ROOT + N, 3) root ... back coil ... T1 (the N hooked tongue coils)
     curves: list[CurvePlan]
     joints_mm: np.ndarray  # (B + 1, 3) bone joints root -> tip
     tongue_vertices_mm: np.ndarray
@@ -93,6 +94,8 @@ class RigPlan:
     lower_incisor_mm: np.ndarray
     placement: TonguePlacement | None
     notes: list[str] = dataclasses.field(default_factory=list)
+    tongue_roles: list[str] = dataclasses.field(default_factory=list)  # hooked tongue roles, tip → back
+    jaw_motion: JawMotion | None = None  # per-sample mandible rotation + translation (None: no jaw)
 
     @property
     def n_bones(self) -> int:
@@ -103,27 +106,29 @@ class RigPlan:
 Mesh = tuple[np.ndarray, np.ndarray]
 
 
-def through_point_hooks(spec: RigSpec, has_jaw: bool, n_root: int = N_ROOT) -> list[Hooks]:
-    """Hooks ``{target: strength}`` of each through point (root points first, then T3, T2, T1)."""
-    roles = {i: "jaw" for i in range(n_root)}
-    roles.update({n_root: "tongue_dorsum", n_root + 1: "tongue_blade", n_root + 2: "tongue_tip"})
+def through_point_hooks(spec: RigSpec, has_jaw: bool, n_root: int = N_ROOT,
+                        tongue: list[str] | None = None) -> list[Hooks]:
+    """Hooks ``{target: strength}`` of each through point: root points first, then the tongue coils back → tip.
+
+    ``tongue``: the hooked tongue roles tip → back (default tip, blade, dorsum);
+    the root shares follow the back coil.
+    """
+    tongue = list(tongue) if tongue is not None else ["tongue_tip", "tongue_blade", "tongue_dorsum"]
+    back = tongue[-1]
     share = spec.root_dorsum_share
     if not has_jaw:
-        root: Hooks = {"tongue_dorsum": 1.0}
+        root: Hooks = {back: 1.0}
     elif spec.root_follows_jaw:
-        root = hook_weights({0: "jaw"}, share)[0]
+        root = {k if k != "tongue_dorsum" else back: w for k, w in hook_weights({0: "jaw"}, share)[0].items()}
     else:
-        root = {"tongue_dorsum": share} if share > 0 else {}
-    out = []
-    for i in range(n_root + 3):
-        out.append(dict(root) if i < n_root else {roles[i]: 1.0})
-    return out
+        root = {back: share} if share > 0 else {}
+    return [dict(root) for _ in range(n_root)] + [{r: 1.0} for r in tongue[::-1]]
 
 
 def _check_bind(rec: Recording, roles: Mapping[str, str], frame: int) -> None:
     if not 0 <= frame < rec.n_frames:
         raise ValueError(f"bind_frame {frame} is outside the recording (0..{rec.n_frames - 1})")
-    bad = [roles[r] for r in TONGUE_ROLES if not rec.valid[frame, rec.index(roles[r])]]
+    bad = [roles[r] for r in tongue_roles(roles) if not rec.valid[frame, rec.index(roles[r])]]
     if bad:
         raise ValueError(f"bind_frame {frame}: tongue coil(s) {', '.join(bad)} not valid there")
 
@@ -163,7 +168,7 @@ def _incisors(rec: Recording, roles: Mapping[str, str], bind: Mapping[str, np.nd
         upper = pos[int(np.argmax(pos[:, 2]))] + UPPER_FROM_LOWER_INCISOR_MM  # most closed sample
         notes.append("no upper-incisor coil: upper incisor estimated from the jaw coil")
     else:
-        upper = bind["tongue_tip"] + UPPER_INCISOR_FROM_TIP_MM
+        upper = bind[tongue_roles(bind)[0]] + UPPER_INCISOR_FROM_TIP_MM
         notes.append("no upper-incisor or jaw coil: upper incisor estimated from the tongue tip")
     lower = bind["jaw"] if has_jaw else upper - UPPER_FROM_LOWER_INCISOR_MM
     return np.asarray(upper, float), np.asarray(lower, float)
@@ -208,7 +213,11 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
     if "jaw" in roles and not rec.valid[:, rec.index(roles["jaw"])].any():
         notes.append(f"jaw coil {roles['jaw']} is never valid: rig built without a jaw")
         roles.pop("jaw")
-    bind_roles = {r: roles[r] for r in (*TONGUE_ROLES, "jaw") if r in roles}
+    hooked = [r for r in tongue_roles(roles) if r != spec.leave_out]
+    if len(hooked) < MIN_TONGUE_COILS:
+        raise ValueError(f"leaving {spec.leave_out} out leaves {len(hooked)} tongue coil(s); the rig needs "
+                         f"{MIN_TONGUE_COILS}")
+    bind_roles = {r: roles[r] for r in (*tongue_roles(roles), "jaw") if r in roles}
     if spec.bind_frame is None:
         frame = choose_bind_frame(rec, bind_roles)
     else:
@@ -218,12 +227,15 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
     has_jaw = "jaw" in bind
     if "jaw" in roles and not has_jaw:
         notes.append(f"jaw coil {roles['jaw']} not valid at the bind frame: rig built without a jaw")
-    q = midline_points(bind["tongue_tip"], bind["tongue_blade"], bind["tongue_dorsum"], n_root=N_ROOT,
-                       root_length_mm=spec.root_length_mm)
+    q = midline_through(np.array([bind[r] for r in hooked]), n_root=N_ROOT, root_length_mm=spec.root_length_mm)
     upper, lower = _incisors(rec, roles, bind, has_jaw, notes)
     hinge = _hinge(rec, spec, roles, has_jaw, upper, notes)
+    motion = None
+    if has_jaw:
+        c = rec.index(roles["jaw"])
+        motion = jaw_motion(rec.positions[:, c], rec.valid[:, c], hinge.center_mm, bind["jaw"], mode=spec.jaw)
 
-    hooks = through_point_hooks(spec, has_jaw)
+    hooks = through_point_hooks(spec, has_jaw, tongue=hooked)
     if spec.tongue_curve == "segments":
         segs = segment_control_points(q)
         counts = segment_bone_counts(q, spec.chain_bones)
@@ -262,6 +274,8 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
         mv = _rigid(placement if spec.mandible_frame == "tongue" else None, mv)
     else:
         mv, mf = procedural_mandible(hinge.center_mm, lower)
+        if has_jaw:
+            mv = snap_surface(mv, lower)
     if "maxilla" in meshes or spec.maxilla_mesh:
         xv, xf = meshes["maxilla"] if "maxilla" in meshes else _load(spec.maxilla_mesh, spec.maxilla_units,
                                                                     spec.maxilla_axes)
@@ -269,4 +283,26 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
     else:
         xv, xf = procedural_maxilla(upper)
     return RigPlan(spec, roles, frame, bind, q, curves, joints, tv, tf, weights, envelope, mv, mf, xv, xf,
-                   hinge, has_jaw, upper, lower, placement, notes)
+                   hinge, has_jaw, upper, lower, placement, notes, hooked, motion)
+
+
+#: Radius (mm) of the smooth pull that puts the procedural mandible's surface through the jaw coil.
+SNAP_RADIUS_MM = 6.0
+
+
+def snap_surface(vertices: np.ndarray, point: np.ndarray, radius_mm: float = SNAP_RADIUS_MM) -> np.ndarray:
+    """Vertices moved so that the one nearest ``point`` lands on it, neighbours with a smooth fall-off.
+
+    The built-in mandible is a tube shaped around the incisor coil, whose surface
+    passes a millimetre or two from the coil; the coil is glued to the gum, so the
+    vertex nearest it is pulled onto it (weight ``(1 - (d/radius)^2)^2`` of the
+    distance to that vertex), and the jaw's tracking is measured at the coil.
+    """
+    v = np.asarray(vertices, dtype=float).copy()
+    p = np.asarray(point, dtype=float).reshape(3)
+    d_all = np.linalg.norm(v - p, axis=1)
+    k = int(np.argmin(d_all))
+    shift = p - v[k]
+    d = np.linalg.norm(v - v[k], axis=1)
+    w = np.clip(1.0 - (d / radius_mm) ** 2, 0.0, None) ** 2
+    return v + w[:, None] * shift

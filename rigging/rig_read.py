@@ -77,12 +77,26 @@ def _stepping_frames(info: dict, scene: bpy.types.Scene) -> np.ndarray:
     return np.arange(scene.frame_start, scene.frame_end + 1, dtype=np.float64)
 
 
+def _axes_from_keys(ob: bpy.types.Object, n: int) -> np.ndarray | None:
+    """Coil axes ``(n, 3)`` from the keyed swing quaternions (w, x, y; z = 0) of a coil, or None."""
+    cols = [_fcurve_keys(ob, "rotation_quaternion", a) for a in range(3)]
+    if any(k is None or len(k) != n for k in cols):
+        return None
+    w, x, y = (k[:, 1] for k in cols)
+    axes = np.column_stack([2 * w * y, -2 * w * x, 1 - 2 * (x * x + y * y)])
+    return axes / np.linalg.norm(axes, axis=1, keepdims=True)
+
+
 def recording_from_collection(coll: bpy.types.Collection, scene: bpy.types.Scene | None = None,
-                              ) -> tuple[Recording, np.ndarray]:
-    """``(Recording in mm, scene frame of each sample)`` of a recording collection (orientations left out)."""
+                              *, orientations: bool = False) -> tuple[Recording, np.ndarray]:
+    """``(Recording in mm, scene frame of each sample)`` of a recording collection.
+
+    Orientations are left out unless ``orientations`` is True and every live coil has keyed axes.
+    """
     scene = scene or bpy.context.scene
     info = recording_info(coll)
     coil_obs = find_coils(coll)
+    ori = None
     names = [c for c in info.get("coils", list(coil_obs)) if c in coil_obs]
     if not names:
         raise ValueError(f"recording {coll.name!r} has no coil objects")
@@ -101,6 +115,15 @@ def recording_from_collection(coll: bpy.types.Collection, scene: bpy.types.Scene
             pos[:, i] = np.column_stack([k[:, 1] for k in cols]) / s
             valid[:, i] = _valid_from_keys(coil_obs[c], frames)
         rate = float(info.get("sample_rate_hz") or 0.0)
+        if orientations:
+            axes = np.full_like(pos, np.nan)
+            for i, c in enumerate(names):
+                got = _axes_from_keys(coil_obs[c], len(frames)) if c in live else np.zeros((len(frames), 3))
+                if got is None:
+                    axes = None
+                    break
+                axes[:, i] = got
+            ori = None if axes is None else np.where(valid[..., None], axes, np.nan)
     else:
         frames = _stepping_frames(info, scene)
         pos = np.full((len(frames), len(names), 3), np.nan)
@@ -122,7 +145,7 @@ def recording_from_collection(coll: bpy.types.Collection, scene: bpy.types.Scene
         rate = float((len(frames) - 1) / (frames[-1] - frames[0]) * fps)
     times = float(info.get("time_start_s", 0.0)) + (frames - frames[0]) / fps
     rec = Recording(coils=tuple(names), times=times, positions=np.where(valid[..., None], pos, np.nan),
-                    orientations=None, valid=valid, sample_rate=rate or fps, source=str(info.get("source", "blender")),
+                    orientations=ori, valid=valid, sample_rate=rate or fps, source=str(info.get("source", "blender")),
                     meta={"name": str(info.get("name", coll.name))})
     return rec, frames
 
@@ -138,7 +161,7 @@ def default_spec(coll: bpy.types.Collection, rec: Recording) -> RigSpec:
         with np.errstate(all="ignore"):
             med = np.array([np.nanmedian(rec.positions[:, i], axis=0) if rec.valid[:, i].any()
                             else np.full(3, np.nan) for i in range(rec.n_coils)])
-        detected = default_roles(rec.coils, med)
+        detected = default_roles(rec.coils, med, require_tongue=False)
         taken = set(roles.values())
         for r, c in detected.items():
             if r not in roles and c not in taken:

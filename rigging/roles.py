@@ -20,6 +20,8 @@ import numpy as np
 from ..ema_bvh.errors import EmaFormatError
 
 __all__ = [
+    "ALL_TONGUE_ROLES",
+    "MIN_TONGUE_COILS",
     "REFERENCE_PRESETS",
     "ROLES",
     "ROLE_PRESETS",
@@ -30,10 +32,17 @@ __all__ = [
     "load_references_toml",
     "load_roles_toml",
     "parse_roles",
+    "tongue_roles",
 ]
 
+#: The three tongue roles most layouts have (tip, blade, dorsum).
 TONGUE_ROLES = ("tongue_tip", "tongue_blade", "tongue_dorsum")
-ROLES = (*TONGUE_ROLES, "jaw", "upper_lip", "lower_lip", "upper_incisor")
+#: Every tongue coil role, tip → back.  A rig needs two or more of them; with more than three the
+#: coils behind the dorsum are ``tongue_4`` … (``T4=…`` in a role map), e.g. X-ray microbeam pellets.
+ALL_TONGUE_ROLES = (*TONGUE_ROLES, "tongue_4", "tongue_5", "tongue_6")
+#: A rig needs at least this many tongue coils.
+MIN_TONGUE_COILS = 2
+ROLES = (*ALL_TONGUE_ROLES, "jaw", "upper_lip", "lower_lip", "upper_incisor")
 
 _MNGU0 = {"tongue_tip": "T1", "tongue_blade": "T2", "tongue_dorsum": "T3", "jaw": "jaw",
           "upper_lip": "upperlip", "lower_lip": "lowerlip", "upper_incisor": "ref"}
@@ -64,6 +73,9 @@ _ALIASES: dict[str, tuple[str, ...]] = {
                      "tm", "tongue2", "tng2"),
     "tongue_dorsum": ("tonguedorsum", "tongueback", "tonguerear", "td", "t3", "dorsum", "tback", "tr",
                       "tongue3", "tng3"),
+    "tongue_4": ("t4", "tongue4", "tng4"),
+    "tongue_5": ("t5", "tongue5", "tng5"),
+    "tongue_6": ("t6", "tongue6", "tng6"),
     "jaw": ("jaw", "li", "lowerincisor", "lowerincisors", "lowerteeth", "lowerjaw", "mandible", "lj", "lowerjw"),
     "upper_lip": ("upperlip", "ul", "ulip", "lipupper", "uplip"),
     "lower_lip": ("lowerlip", "ll", "llip", "liplower", "lolip"),
@@ -75,7 +87,7 @@ _REFERENCE_ALIASES = ("ref", "reference", "nose", "bn", "nasion", "nosebridge", 
 # short keys accepted by parse_roles / TOML besides the role names
 _KEY_ALIASES = {"t1": "tongue_tip", "t2": "tongue_blade", "t3": "tongue_dorsum", "tip": "tongue_tip",
                 "blade": "tongue_blade", "dorsum": "tongue_dorsum", "tt": "tongue_tip", "tb": "tongue_blade",
-                "td": "tongue_dorsum", "li": "jaw", "lower_incisor": "jaw", "ul": "upper_lip", "ll": "lower_lip",
+                "td": "tongue_dorsum", "t4": "tongue_4", "t5": "tongue_5", "t6": "tongue_6", "li": "jaw", "lower_incisor": "jaw", "ul": "upper_lip", "ll": "lower_lip",
                 "ui": "upper_incisor"}
 
 
@@ -83,10 +95,17 @@ def _norm(name: str) -> str:
     return re.sub(r"[^0-9a-z]", "", name.lower())
 
 
+def tongue_roles(roles: Mapping[str, str] | Sequence[str]) -> list[str]:
+    """The tongue roles present in ``roles`` (a role map or role names), tip → back."""
+    return [r for r in ALL_TONGUE_ROLES if r in roles]
+
+
 def _missing_tongue_error(found: Mapping[str, str], coils: Sequence[str]) -> ValueError:
     missing = [r for r in TONGUE_ROLES if r not in found]
     return ValueError(
-        f"the rig needs coils for the roles {', '.join(TONGUE_ROLES)}; no coil found for {', '.join(missing)}. "
+        f"the rig needs at least {MIN_TONGUE_COILS} tongue coils (roles {', '.join(TONGUE_ROLES)}, "
+        f"and tongue_4 … behind the dorsum); found {len(tongue_roles(found))}, "
+        f"no coil for {', '.join(missing)}. "
         f"Coils in the recording: {', '.join(coils) or '(none)'}. Give a role map, e.g. "
         f"'tongue_tip=<coil>,tongue_blade=<coil>,tongue_dorsum=<coil>,jaw=<coil>', or a preset "
         f"({', '.join(ROLE_PRESETS)})")
@@ -97,7 +116,7 @@ def default_roles(coils: Sequence[str], positions: np.ndarray | None = None, *,
     """Roles detected from coil names (case and punctuation ignored); only roles whose coil exists.
 
     With ``positions (C, 3)`` (e.g. each coil's median position, canonical mm)
-    the three tongue coils are re-ordered front to back (smallest y = tip), which
+    the tongue coils found are re-ordered front to back (smallest y = tip), which
     settles names that mean different things in different labs ("TB" is the blade
     in MOCHA but the tongue back in other sets).  Raises ValueError naming the
     missing roles and the available coils when a tongue role has no coil.
@@ -113,14 +132,15 @@ def default_roles(coils: Sequence[str], positions: np.ndarray | None = None, *,
                 found[role] = names[hits[0]]
                 used.add(hits[0])
                 break
-    if positions is not None and all(r in found for r in TONGUE_ROLES):
+    present = tongue_roles(found)
+    if positions is not None and len(present) >= MIN_TONGUE_COILS:
         pos = np.asarray(positions, dtype=float)
-        tongue = [names.index(found[r]) for r in TONGUE_ROLES]
+        tongue = [names.index(found[r]) for r in present]
         y = pos[tongue, 1]
         if np.all(np.isfinite(y)):
             ordered = [names[tongue[i]] for i in np.argsort(y, kind="stable")]
-            found.update(zip(TONGUE_ROLES, ordered, strict=True))
-    if require_tongue and not all(r in found for r in TONGUE_ROLES):
+            found.update(zip(present, ordered, strict=True))
+    if require_tongue and len(present) < MIN_TONGUE_COILS:
         raise _missing_tongue_error(found, names)
     return found
 
@@ -137,7 +157,7 @@ def _role_key(key: str, source: str) -> str:
     if k in _KEY_ALIASES:
         return _KEY_ALIASES[k]
     raise ValueError(f"{source}: unknown role {key.strip()!r}; roles are {', '.join(ROLES)} "
-                     f"(or T1/T2/T3, tip/blade/dorsum, tt/tb/td, li, ul, ll, ui)")
+                     f"(or T1/T2/T3/T4…, tip/blade/dorsum, tt/tb/td, li, ul, ll, ui)")
 
 
 def parse_roles(text: str) -> dict[str, str]:
@@ -222,8 +242,8 @@ def load_references_toml(path: str | os.PathLike) -> tuple[str, ...] | None:
 def check_roles(roles: Mapping[str, str], coils: Sequence[str]) -> dict[str, str]:
     """Validate a role map against the recording's coils; returns a clean copy.
 
-    Raises ValueError for unknown roles, coils not in the recording, missing
-    tongue roles or one coil given two tongue roles.
+    Raises ValueError for unknown roles, coils not in the recording, fewer than
+    :data:`MIN_TONGUE_COILS` tongue roles or one coil given two tongue roles.
     """
     names = [str(c) for c in coils]
     out: dict[str, str] = {}
@@ -234,9 +254,10 @@ def check_roles(roles: Mapping[str, str], coils: Sequence[str]) -> dict[str, str
             raise ValueError(f"role {role} names coil {coil!r}, which is not in the recording; "
                              f"coils are {', '.join(names)}")
         out[role] = coil
-    if not all(r in out for r in TONGUE_ROLES):
+    present = tongue_roles(out)
+    if len(present) < MIN_TONGUE_COILS:
         raise _missing_tongue_error(out, names)
-    tongue = [out[r] for r in TONGUE_ROLES]
-    if len(set(tongue)) != 3:
-        raise ValueError(f"the three tongue roles need three different coils, got {tongue}")
+    tongue = [out[r] for r in present]
+    if len(set(tongue)) != len(tongue):
+        raise ValueError(f"the tongue roles need different coils, got {tongue}")
     return out

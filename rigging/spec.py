@@ -17,7 +17,7 @@ import numpy as np
 
 from ..ema_bvh.recording import Recording
 from .meshes import axes_matrix
-from .roles import ROLES, default_references, default_roles
+from .roles import ALL_TONGUE_ROLES, ROLES, _role_key, default_references, default_roles
 
 __all__ = ["SPEC_VERSION", "RigSpec"]
 
@@ -81,6 +81,9 @@ class RigSpec:
     tongue_curve: str = "segments"  # "segments": one curve + Spline IK chain per coil gap; "single": one curve
     skin_weights: str = "arc"  # "arc": arc_length_weights as vertex groups; "envelope": Blender envelopes
     collision: bool = True  # a Shrinkwrap after the Armature keeps the tongue out of the maxilla
+    jaw: str = "full"  # "full": rotation about the hinge + translation (incisor follows the coil); "hinge": rotation only
+    head_correct: bool = True  # remove head motion (and align to the occlusal frame) when there are references
+    leave_out: str | None = None  # a tongue role whose coil is shown but not hooked (leave-one-coil-out evaluation)
     name: str = "EMA rig"
 
     def __post_init__(self) -> None:
@@ -132,6 +135,17 @@ class RigSpec:
         for f in ("maxilla_frame", "mandible_frame"):
             if getattr(self, f) not in ("tongue", "recording"):
                 raise ValueError(f"{f} must be 'tongue' or 'recording', got {getattr(self, f)!r}")
+        if self.jaw not in ("full", "hinge"):
+            raise ValueError(f"jaw must be 'full' (rotation + translation) or 'hinge', got {self.jaw!r}")
+        self.head_correct = bool(self.head_correct)
+        if self.leave_out in ("", None):
+            self.leave_out = None
+        else:
+            self.leave_out = _role_key(str(self.leave_out), "leave_out")
+            if self.leave_out not in ALL_TONGUE_ROLES:
+                raise ValueError(f"leave_out must be a tongue role ({', '.join(ALL_TONGUE_ROLES)}), got {self.leave_out!r}")
+            if self.leave_out not in self.roles:
+                raise ValueError(f"leave_out {self.leave_out!r} has no coil in the role map")
         self.name = str(self.name) or "EMA rig"
 
     @classmethod

@@ -53,6 +53,7 @@ __all__ = [
     "hooked_control_points",
     "interpolation_matrix",
     "midline_points",
+    "midline_through",
     "midline_tangents",
     "move_segments",
     "nurbs_basis",
@@ -177,20 +178,34 @@ def midline_points(tip: np.ndarray, blade: np.ndarray, dorsum: np.ndarray, *, n_
                    root_length_mm: float | None = None) -> np.ndarray:
     """Through points ``(n_root + 3, 3)`` of the tongue midline, root first, tip (T1) last, mm.
 
-    The root is extrapolated behind and below the dorsum coil as a circular arc of
-    ``root_length_mm`` (default 0.9 × the T1→T2→T3 path length, clamped to 20–45 mm):
-    it leaves T3 along the blade→dorsum direction and turns, within the tongue's
-    own midsagittal plane, until it points 80° below the tip→dorsum chord, i.e.
+    :func:`midline_through` for the three coils tip, blade, dorsum.
+    """
+    return midline_through(np.array([tip, blade, dorsum], dtype=float), n_root=n_root,
+                           root_length_mm=root_length_mm)
+
+
+def midline_through(coils: np.ndarray, *, n_root: int = 2, root_length_mm: float | None = None) -> np.ndarray:
+    """Through points ``(n_root + N, 3)`` of the midline for ``N >= 2`` coils given tip → back; root first, mm.
+
+    The root is extrapolated behind and below the last (back) coil as a circular arc of
+    ``root_length_mm`` (default 0.9 × the path through the coils, clamped to 20–45 mm):
+    it leaves the back coil along the direction from its front neighbour and turns, within
+    the tongue's own midsagittal plane, until it points 80° below the tip→back chord, i.e.
     down and slightly back towards the hyoid (relative to the chord, so a pitched
     head gives a pitched root).  Root points are spaced evenly along that arc.
     """
-    t1, t2, t3 = (np.asarray(p, dtype=float).reshape(3) for p in (tip, blade, dorsum))
-    if not (np.all(np.isfinite(t1)) and np.all(np.isfinite(t2)) and np.all(np.isfinite(t3))):
+    c = np.asarray(coils, dtype=float)
+    if c.ndim != 2 or c.shape[1] != 3 or len(c) < 2:
+        raise ValueError(f"need at least 2 tongue coils as (N, 3), got shape {c.shape}")
+    if not np.all(np.isfinite(c)):
         raise ValueError("tongue coil positions must be finite")
-    gaps = (np.linalg.norm(t2 - t1), np.linalg.norm(t3 - t2), np.linalg.norm(t3 - t1))
+    steps = np.linalg.norm(np.diff(c, axis=0), axis=1)
+    gaps = [*steps, float(np.linalg.norm(c[-1] - c[0]))]
     if min(gaps) < 1.0:
         raise ValueError(f"tongue coils coincide (less than 1 mm apart: {min(gaps):.2f} mm)")
-    span = gaps[0] + gaps[1]
+    span = float(steps.sum())
+    t1, t3 = c[0], c[-1]
+    t2 = c[-2]
     if root_length_mm is None:
         root_length_mm = float(np.clip(0.9 * span, 20.0, 45.0))
     if n_root < 0:
@@ -221,7 +236,7 @@ def midline_points(tip: np.ndarray, blade: np.ndarray, dorsum: np.ndarray, *, n_
         normal = np.cross(lateral, s_plane) * np.sign(turn)  # towards the centre of curvature
         root = t3 + radius * (np.sin(np.abs(ang))[:, None] * s_plane
                               + (1 - np.cos(ang))[:, None] * normal)
-    return np.vstack([root[::-1], t3, t2, t1])
+    return np.vstack([root[::-1], c[::-1]])
 
 
 def tongue_control_points(tip: np.ndarray, blade: np.ndarray, dorsum: np.ndarray,

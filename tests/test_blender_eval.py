@@ -75,9 +75,13 @@ def test_synthetic_rig_tracks_its_coils(bpy, synth3):
     for role in TONGUE_ROLES:
         coil = np.array(coils[rig.spec.roles[role]].matrix_world.translation)
         assert tracking.vertex_index[role] == cKDTree(verts).query(coil)[1] == result["coils"][role]["vertex"]
-    # coils in mm, at the recording's own samples
+    # coils in mm, at the recording's own samples, head-corrected (the default since issue 11)
+    from ema_rig.rigging.head_frame import correct_for_rig
+
+    corrected, hc = correct_for_rig(synth3, rig.spec.roles, rig.spec.references)
+    assert hc.applied and rig.head_correction.applied
     t1 = synth3.coils.index(rig.spec.roles["tongue_tip"])
-    np.testing.assert_allclose(tracking.coil_mm["tongue_tip"], synth3.positions[tracking.samples, t1], atol=1e-3)
+    np.testing.assert_allclose(tracking.coil_mm["tongue_tip"], corrected.positions[tracking.samples, t1], atol=1e-3)
     np.testing.assert_allclose(tracking.times_s, synth3.times[np.unique([0, rig.bind_frame, 599])])
 
 

@@ -82,7 +82,7 @@ def _track(bpy, rig, coll, n_samples: int = 60) -> dict[str, np.ndarray]:
     _goto(scene, rig.bind_scene_frame)
     rest = np.array([v.co[:] for v in rig.tongue.data.vertices])
     dist, near = cKDTree(rest).query(np.array([_loc(coils[c]) for c in names]))
-    out: dict[str, list] = {k: [] for k in ("coil", "vertex", "points", "angle", "jaw", "mandible")}
+    out: dict[str, list] = {k: [] for k in ("coil", "vertex", "points", "angle", "jaw", "mandible", "pivot")}
     mandible0 = np.array(rig.mandible.matrix_world) @ np.append(rig.mandible.data.vertices[0].co[:], 1.0)
     samples = np.unique(np.concatenate([[rig.bind_frame], np.linspace(0, len(frames) - 1, n_samples).astype(int)]))
     for k in samples:
@@ -96,6 +96,7 @@ def _track(bpy, rig, coll, n_samples: int = 60) -> dict[str, np.ndarray]:
         if jaw is not None:
             out["angle"].append(_pivot_angle(rig.jaw_pivot))
             out["jaw"].append(_loc(jaw))
+            out["pivot"].append(np.array(rig.jaw_pivot.matrix_world))
     res = {k: np.array(v) for k, v in out.items()}
     res["samples"], res["near_mm"], res["mandible0"] = samples, dist * 1000, mandible0[:3]
     res["bind_row"] = int(np.flatnonzero(samples == rig.bind_frame)[0])
@@ -120,21 +121,26 @@ def _through_targets(rig) -> list[list[int]]:
     return [[k, k, k + 1, k + 1] for k in range(len(rig.curves))]
 
 
+def _carried(track, point_bind: np.ndarray) -> np.ndarray:
+    """Where a point fixed to the jaw pivot at the bind sample is at every tracked sample ``(F, 3)``."""
+    piv = track["pivot"]
+    rel = np.linalg.inv(piv[track["bind_row"]]) @ np.append(point_bind, 1.0)
+    return (piv @ rel)[:, :3]
+
+
 def _check_hooks(track, rig, has_jaw: bool, share: float = 0.5) -> None:
     """Tongue-coil points move exactly with their coil; root points by the hinge rotation and dorsum share."""
     b = track["bind_row"]
     coil_d = track["coil"] - track["coil"][b]  # (F, 3, 3): tip, blade, dorsum
     by_through = {2: coil_d[:, 2], 3: coil_d[:, 1], 4: coil_d[:, 0]}
-    hinge_m = rig.hinge.center_mm * rig.scale
     for k, through in enumerate(_through_targets(rig)):
         pts = track["points"][:, k]
         disp = pts - pts[b]
         for i, t in enumerate(through):
             if t in by_through:
                 np.testing.assert_allclose(disp[:, i], by_through[t], atol=1e-6)
-            elif has_jaw:
-                delta = track["angle"] - track["angle"][b]
-                rot = rotate_about_hinge(pts[b, i][None], hinge_m, delta)[:, 0] - pts[b, i]
+            elif has_jaw:  # carried by the mandible (rotation about the hinge, plus its translation with jaw="full")
+                rot = _carried(track, pts[b, i]) - pts[b, i]
                 np.testing.assert_allclose(disp[:, i], (1 - share) * rot + share * coil_d[:, 2], atol=1e-6)
             else:
                 np.testing.assert_allclose(disp[:, i], coil_d[:, 2], atol=1e-6)
@@ -224,13 +230,14 @@ def test_synthetic_rig_tracks_coils(bpy, br, synth3, dims):
 
     track = _track(bpy, rig, coll)
     _check_hooks(track, rig, has_jaw=True)
-    # the pivot turns exactly as the jaw coil about the hinge
-    expect = jaw_angle(track["jaw"], rig.hinge.center_mm * rig.scale)
-    np.testing.assert_allclose(np.mod(track["angle"] - expect + 180, 360) - 180, 0, atol=0.01)
-    # the mandible rotates with it
-    delta = track["angle"] - track["angle"][track["bind_row"]]
-    mand = rotate_about_hinge(track["mandible"][track["bind_row"]][None], rig.hinge.center_mm * rig.scale, delta)
-    np.testing.assert_allclose(track["mandible"], mand[:, 0], atol=1e-6)
+    # the pivot turns exactly as the jaw coil about the hinge (relative to the bind sample)
+    b = track["bind_row"]
+    expect = jaw_angle(track["jaw"], rig.hinge.center_mm * rig.scale, rest_mm=track["jaw"][b])
+    delta = track["angle"] - track["angle"][b]
+    np.testing.assert_allclose(np.mod(delta - expect + 180, 360) - 180, 0, atol=0.01)
+    # the mandible moves with it, and (jaw="full", the default) its incisor point lands on the coil
+    np.testing.assert_allclose(track["mandible"], _carried(track, track["mandible"][b]), atol=1e-6)
+    np.testing.assert_allclose(_carried(track, track["jaw"][b]), track["jaw"], atol=1e-6)
     assert np.ptp(track["angle"]) > 1.0  # the jaw really moved
     r = _correlations(track)
     assert np.nanmin(r) >= 0.95, r
@@ -240,6 +247,24 @@ def test_synthetic_rig_tracks_coils(bpy, br, synth3, dims):
     assert err.max() < 1.5, err
     frames = [rig.bind_scene_frame, *(float(f) for f in np.linspace(1, scene.frame_end, 4))]
     assert _check_joints_on_curves(bpy, rig, frames) < 0.05
+
+
+def test_hinge_option_is_a_pure_rotation(bpy, br, synth3):
+    """``jaw="hinge"`` keeps the LOCKED_TRACK hinge: the mandible only turns about the hinge axis."""
+    from ema_rig.rigging.blender_coils import add_recording
+
+    coll = add_recording(synth3, name="syn", roles=SYN_ROLES)
+    spec = RigSpec(roles={v: k for k, v in SYN_ROLES.items()}, references=("ref", "nose", "head_left", "head_right"),
+                   jaw="hinge", collision=False)
+    rig = br.build_rig(coll, spec)
+    assert [c.type for c in rig.jaw_pivot.constraints] == ["LOCKED_TRACK"]
+    track = _track(bpy, rig, coll, 30)
+    _check_hooks(track, rig, has_jaw=True)
+    expect = jaw_angle(track["jaw"], rig.hinge.center_mm * rig.scale)
+    np.testing.assert_allclose(np.mod(track["angle"] - expect + 180, 360) - 180, 0, atol=0.01)
+    delta = track["angle"] - track["angle"][track["bind_row"]]
+    mand = rotate_about_hinge(track["mandible"][track["bind_row"]][None], rig.hinge.center_mm * rig.scale, delta)
+    np.testing.assert_allclose(track["mandible"], mand[:, 0], atol=1e-6)
 
 
 def test_recording_input_single_curve_envelope(bpy, br, synth3):

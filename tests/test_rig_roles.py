@@ -73,10 +73,12 @@ def test_real_ag501_positions_confirm_reidy_preset(shared_data):
 
 
 def test_missing_tongue_error_lists_roles_and_coils():
+    # two tongue coils are enough for a rig (issue 11); one is not
+    assert default_roles(["T1", "T3", "jaw", "Ch9"]) == {"tongue_tip": "T1", "tongue_dorsum": "T3", "jaw": "jaw"}
     with pytest.raises(ValueError) as err:
-        default_roles(["T1", "T3", "jaw", "Ch9"])
+        default_roles(["T1", "jaw", "Ch9"])
     msg = str(err.value)
-    assert "tongue_blade" in msg and "Ch9" in msg and "T1" in msg
+    assert "tongue_blade" in msg and "Ch9" in msg and "T1" in msg and "at least 2" in msg
     partial = default_roles(["T1", "jaw"], require_tongue=False)
     assert partial == {"tongue_tip": "T1", "jaw": "jaw"}
 
@@ -137,8 +139,9 @@ def test_check_roles():
         check_roles({"velum": "v"}, MOCHA)
     with pytest.raises(ValueError, match="different coils"):
         check_roles({"tongue_tip": "tt", "tongue_blade": "tt", "tongue_dorsum": "td"}, MOCHA)
+    assert check_roles({"tongue_tip": "tt", "tongue_blade": "tb"}, MOCHA)  # two tongue coils suffice
     with pytest.raises(ValueError, match="tongue_dorsum"):
-        check_roles({"tongue_tip": "tt", "tongue_blade": "tb"}, MOCHA)
+        check_roles({"tongue_tip": "tt", "jaw": "li"}, MOCHA)
 
 
 # ----------------------------------------------------------------------------- RigSpec
