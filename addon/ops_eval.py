@@ -88,6 +88,9 @@ class EMA_OT_evaluate_rig(_SaveFile, bpy.types.Operator):
                        default=True)
     samples: IntProperty(name="Samples", description="Evaluate at most this many evenly spread samples",
                          default=4000, min=2, soft_max=20000)
+    leave_out: StringProperty(name="Leave Out", default="NONE",
+                              description="A tongue role (tongue_blade, …) to leave unhooked in a rebuilt rig "
+                                          "and predict from the mesh; NONE evaluates the rig as built")
     _suffix = "evaluation.json"
 
     @classmethod
@@ -106,7 +109,14 @@ class EMA_OT_evaluate_rig(_SaveFile, bpy.types.Operator):
                 except ImportError:
                     plot = None
                     self.report({"WARNING"}, "No plot: matplotlib is not installed in Blender's Python")
-            result, _ = save_evaluation(active_recording(context.scene), path, plot, frames=self.samples)
+            left = None if self.leave_out in ("", "NONE") else self.leave_out
+            meshes = None
+            if left is not None:
+                from .rig_spec import mesh_arrays_from_props
+
+                meshes = mesh_arrays_from_props(context.scene.ema_rig.rig, active_recording(context.scene))
+            result, _ = save_evaluation(active_recording(context.scene), path, plot, frames=self.samples,
+                                        leave_out=left, meshes=meshes)
         except _ERRORS as exc:
             self.report({"ERROR"}, _message(exc))
             return {"CANCELLED"}
@@ -115,6 +125,11 @@ class EMA_OT_evaluate_rig(_SaveFile, bpy.types.Operator):
         off_text = "n/a" if offset is None else f"{offset:.2f} mm"
         self.report({"INFO"}, f"Mean r {r_text}, mean offset {off_text} ({result['samples_used']} samples): "
                               f"{path.name}" + (f", {plot.name}" if plot else ""))
+        lo = result.get("leave_out")
+        if lo and lo["rig"]["mean_mm"] is not None:
+            self.report({"INFO"}, f"Left out {lo['role']}: rig {lo['rig']['mean_mm']:.2f} mm, interpolation "
+                                  f"{lo['interpolation']['mean_mm']:.2f} mm, median fit "
+                                  f"{lo['interpolation_median']['mean_mm']:.2f} mm mean error")
         return {"FINISHED"}
 
 

@@ -51,6 +51,8 @@ class EMA_OT_build_rig(bpy.types.Operator):
         remember_roles(props, spec)
         bones = len(rig.armature.data.bones) if rig.armature is not None else 0
         self.report({"INFO"}, f"Built {rig.collection.name}: {bones} bones, bound at sample {rig.bind_frame}")
+        if rig.head_correction is not None and rig.head_correction.message:
+            self.report({"INFO"}, f"Head correction: {rig.head_correction.message}")
         if rig.notes:
             self.report({"WARNING"}, "; ".join(rig.notes))
         return {"FINISHED"}

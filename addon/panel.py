@@ -165,7 +165,7 @@ class EMA_PT_rig_options(_RigSection, bpy.types.Panel):
         layout.use_property_split = True
         rig = context.scene.ema_rig.rig
         for name in ("bind_frame", "chain_bones", "tongue_curve", "skin_weights", "collision",
-                     "root_follows_jaw", "volume_preserve", "hinge_mode"):
+                     "root_follows_jaw", "volume_preserve", "head_correct", "jaw_mode", "hinge_mode"):
             layout.prop(rig, name)
         if rig.hinge_mode == "GIVEN":
             layout.prop(rig, "hinge_mm")
@@ -216,7 +216,10 @@ class EMA_PT_evaluate(_RigSection, bpy.types.Panel):
             layout.label(text="Build a rig to evaluate or export it", icon="INFO")
         else:
             col = layout.column(align=True)
-            col.operator("ema.evaluate_rig", text="Evaluate", icon="GRAPH")
+            props = context.scene.ema_rig.rig
+            col.prop(props, "eval_leave_out")
+            op = col.operator("ema.evaluate_rig", text="Evaluate", icon="GRAPH")
+            op.leave_out = props.eval_leave_out
             if RESULT_PROP in rig:
                 r, offset = float(rig[RESULT_PROP]), float(rig.get(OFFSET_PROP, float("nan")))
                 text = "Mean r: n/a" if math.isnan(r) else f"Mean r {r:.3f}"

@@ -22,7 +22,7 @@ from bpy.props import (
     StringProperty,
 )
 
-from ..rigging.roles import ROLE_PRESETS, ROLES
+from ..rigging.roles import ALL_TONGUE_ROLES, ROLE_PRESETS, ROLES
 
 #: ``role_preset`` items: detection from coil names, then every preset of :data:`ROLE_PRESETS`.
 PRESET_ITEMS = (
@@ -174,6 +174,24 @@ class EMA_PG_rig(bpy.types.PropertyGroup):
     )
     collision: BoolProperty(name="Palate Collision", default=True,
                             description="Shrinkwraps after the armature keep the tongue outside the maxilla")
+    jaw_mode: EnumProperty(
+        name="Jaw",
+        description="How the mandible follows the jaw coil",
+        items=(("FULL", "Rotate + Translate", "Rotation about the hinge plus the glide and lateral shift that "
+                "bring the incisor onto the jaw coil"),
+               ("HINGE", "Hinge Only", "Rotation about the hinge axis only (Locked Track)")),
+    )
+    head_correct: BoolProperty(name="Head Correction", default=True,
+                               description="Remove head motion with the head reference coils (and align to the "
+                                           "occlusal frame) before building, when the recording has them")
+    eval_leave_out: EnumProperty(
+        name="Leave Out",
+        description="Evaluate a rig built without this tongue coil hooked: how well the mesh predicts it, "
+                    "against interpolation between its neighbours",
+        items=(("NONE", "None", "Evaluate the rig as built"),
+               *((r, r.replace("_", " ").capitalize(), f"Leave the {r.replace('_', ' ')} coil out")
+                 for r in ALL_TONGUE_ROLES)),
+    )
 
 
 def ensure_role_rows(rig: EMA_PG_rig) -> None:

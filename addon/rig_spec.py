@@ -16,7 +16,7 @@ import numpy as np
 
 from ..rigging.blender_coils import recording_info
 from ..rigging.blender_parts import mesh_triangles
-from ..rigging.roles import default_references, default_roles
+from ..rigging.roles import REFERENCE_PRESETS, default_references, default_roles
 from ..rigging.spec import RigSpec
 from .props_rig import EMA_PG_mesh, EMA_PG_rig, set_roles, table_roles
 
@@ -107,6 +107,16 @@ def mesh_arrays_from_props(props: EMA_PG_rig, recording_collection: bpy.types.Co
     return out
 
 
+def _references(props: EMA_PG_rig, coils: list[str]) -> tuple[str, ...]:
+    """Head references: the chosen preset's (e.g. ag501-reidy's glasses), else recognised by name."""
+    preset = REFERENCE_PRESETS.get(str(props.role_preset).lower())
+    if preset:
+        found = tuple(c for c in preset if c in coils)
+        if found:
+            return found
+    return default_references(coils)
+
+
 def spec_from_props(props: EMA_PG_rig, recording_collection: bpy.types.Collection) -> RigSpec:
     """The RigSpec the panel describes for ``recording_collection`` (scene-object meshes not included).
 
@@ -121,7 +131,7 @@ def spec_from_props(props: EMA_PG_rig, recording_collection: bpy.types.Collectio
     roles = table_roles(props) or detected_roles(recording_collection, scene=scene)
     fields: dict[str, Any] = {
         "roles": roles,
-        "references": default_references(coils),
+        "references": _references(props, coils),
         "bind_frame": None if props.bind_frame < 0 else int(props.bind_frame),
         "chain_bones": int(props.chain_bones),
         "root_follows_jaw": bool(props.root_follows_jaw),
@@ -132,6 +142,8 @@ def spec_from_props(props: EMA_PG_rig, recording_collection: bpy.types.Collectio
         "tongue_curve": props.tongue_curve.lower(),
         "skin_weights": "arc" if props.skin_weights == "ARC" else "envelope",
         "collision": bool(props.collision),
+        "jaw": "hinge" if props.jaw_mode == "HINGE" else "full",
+        "head_correct": bool(props.head_correct),
         "name": f"EMA {info.get('name') or recording_collection.name}",
     }
     for part in _PARTS:

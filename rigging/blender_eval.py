@@ -35,10 +35,18 @@ import bpy
 import numpy as np
 
 from .blender_coils import find_coils, recording_info
-from .evaluate import evaluate_tracking, nearest_vertices, plot_tracking, write_json
+from .evaluate import (
+    evaluate_leave_out,
+    evaluate_tracking,
+    leave_out_neighbours,
+    leave_out_predictions,
+    nearest_vertices,
+    plot_tracking,
+    write_json,
+)
 from .export import resolve_rig
 from .rig_read import recording_from_collection
-from .roles import ALL_TONGUE_ROLES
+from .roles import tongue_roles
 
 __all__ = ["MAX_SAMPLES", "OFFSET_PROP", "RESULT_PROP", "Tracking", "evaluate_rig", "sample_rig", "save_evaluation",
            "store_result"]
@@ -68,16 +76,44 @@ class Tracking:
     name: str = ""
     penetration_mm: np.ndarray | None = None  # (F,) deepest tongue vertex inside the maxilla, mm (None: not measured)
     collision: bool = False  # the rig's collision Shrinkwraps were on
+    leave_out: str | None = None  # the tongue role the rig was built without (still sampled)
+    bind_coil_mm: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # role -> (3,) at the bind sample
+    bind_vertex_mm: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # role -> (3,) followed vertex
+
+    def _leave_out(self) -> dict[str, Any] | None:
+        role = self.leave_out
+        if role is None or role not in self.coil_mm:
+            return None
+        a, b = leave_out_neighbours(tongue_roles(self.coil_mm), role)
+        mask = self.valid[role] & self.valid[a] & self.valid[b]
+        return evaluate_leave_out(role, self.coil_mm[role], self.vertex_mm[role], mask, self.bind_coil_mm[role],
+                                  self.bind_vertex_mm[role], (a, b), self.coil_mm[a], self.coil_mm[b],
+                                  self.bind_coil_mm[a], self.bind_coil_mm[b])
+
+    def baselines(self) -> dict[str, np.ndarray]:
+        """The left-out coil's baseline predictions ``{name: (F, 3)}`` (empty without a left-out coil)."""
+        role = self.leave_out
+        if role is None or role not in self.coil_mm:
+            return {}
+        a, b = leave_out_neighbours(tongue_roles(self.coil_mm), role)
+        mask = self.valid[role] & self.valid[a] & self.valid[b]
+        preds = leave_out_predictions(self.coil_mm[role], self.coil_mm[a], self.coil_mm[b], mask,
+                                      self.bind_coil_mm[role], self.bind_coil_mm[a], self.bind_coil_mm[b])
+        preds["rig"] = self.vertex_mm[role] + self.bind_coil_mm[role] - self.bind_vertex_mm[role]
+        return preds
 
     def evaluate(self) -> dict[str, Any]:
-        """The :func:`.evaluate.evaluate_tracking` result plus what was sampled."""
-        tongue = [r for r in self.coil_mm if r != "jaw"]
+        """The :func:`.evaluate.evaluate_tracking` result plus what was sampled (and the ``leave_out`` entry)."""
+        tongue = [r for r in self.coil_mm if r not in ("jaw", self.leave_out)]
         jaw = None
         if "jaw" in self.coil_mm:
             jaw = (self.coil_mm["jaw"], self.vertex_mm["jaw"], self.vertex_index["jaw"], self.valid["jaw"])
         result = evaluate_tracking({r: self.coil_mm[r] for r in tongue}, {r: self.vertex_mm[r] for r in tongue},
                                    {r: self.vertex_index[r] for r in tongue}, {r: self.valid[r] for r in tongue},
                                    jaw=jaw)
+        left = self._leave_out()
+        if left is not None:
+            result["leave_out"] = left
         result["recording"] = self.name
         result["samples_used"] = len(self.samples)
         result["samples_total"] = int(self.n_samples)
@@ -94,7 +130,8 @@ class Tracking:
     def plot(self, path: str | os.PathLike, title: str | None = None) -> None:
         """Figure 4 (coil vs vertex per axis) as a PNG."""
         plot_tracking(self.times_s, self.coil_mm, self.vertex_mm, path,
-                      title if title is not None else f"{self.name}: coil vs rig vertex", valid=self.valid)
+                      title if title is not None else f"{self.name}: coil vs rig vertex", valid=self.valid,
+                      predictions={self.leave_out: self.baselines()} if self.leave_out else None)
 
 
 def _pick_samples(n: int, frames: int | Sequence[int] | None) -> np.ndarray:
@@ -157,7 +194,7 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
     s = float(info.get("scale_m_per_mm", rig.scale))
     rec, all_frames = recording_from_collection(coll, scene)
     idx = _pick_samples(len(all_frames), frames)
-    roles = {r: c for r, c in rig.spec.roles.items() if r in ALL_TONGUE_ROLES}
+    roles = {r: rig.spec.roles[r] for r in tongue_roles(rig.spec.roles)}  # a left-out coil too: it is measured
     with_jaw = jaw and rig.jaw_pivot is not None and rig.mandible is not None and "jaw" in rig.spec.roles
     if with_jaw:
         roles["jaw"] = rig.spec.roles["jaw"]
@@ -173,12 +210,14 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
     try:
         _goto(scene, rig.bind_scene_frame)
         bind = {r: _world(ob)[:3, 3] for r, ob in zip(order, coil_obs, strict=True)}
-        near = nearest_vertices(_all_vertices(tongue, depsgraph), {r: bind[r] for r in order if r != "jaw"})
+        verts_bind = _all_vertices(tongue, depsgraph)
+        near = nearest_vertices(verts_bind, {r: bind[r] for r in order if r != "jaw"})
+        bind_vertex = {r: verts_bind[near[r]] / s for r in order if r != "jaw"}
         if with_jaw:
             near.update(nearest_vertices(_all_vertices(mandible, depsgraph), {"jaw": bind["jaw"]}))
         jaw_local = np.array(mandible.data.vertices[near["jaw"]].co[:], dtype=np.float64) if with_jaw else None
-        tongue_roles = [r for r in order if r != "jaw"]
-        tongue_idx = [near[r] for r in tongue_roles]
+        on_tongue = [r for r in order if r != "jaw"]
+        tongue_idx = [near[r] for r in on_tongue]
         coil_pos = np.empty((len(idx), len(order), 3))
         vert_pos = np.empty((len(idx), len(order), 3))
         depth = None
@@ -210,7 +249,8 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
         vertex_mm={r: vert_pos[:, j] for j, r in enumerate(order)}, vertex_index={r: int(near[r]) for r in order},
         valid={r: np.asarray(rec.valid[idx, col[roles[r]]], dtype=bool) for r in order},
         n_samples=len(all_frames), name=str(info.get("name", coll.name)), penetration_mm=depth,
-        collision=depth is not None and bool(find_collision(rig)))
+        collision=depth is not None and bool(find_collision(rig)), leave_out=rig.spec.leave_out,
+        bind_coil_mm={r: np.asarray(v, dtype=np.float64) / s for r, v in bind.items()}, bind_vertex_mm=bind_vertex)
 
 
 def evaluate_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = None, jaw: bool = True,
@@ -235,10 +275,14 @@ def store_result(rig_or_collection: Any, result: dict[str, Any]) -> None:
 
 def save_evaluation(rig_or_collection: Any, json_path: str | os.PathLike | None = None,
                     plot_path: str | os.PathLike | None = None, *, frames: int | Sequence[int] | None = None,
-                    jaw: bool = True, store: bool = True) -> tuple[dict[str, Any], Tracking]:
+                    jaw: bool = True, store: bool = True, leave_out: str | None = None,
+                    meshes: Any = None) -> tuple[dict[str, Any], Tracking]:
     """Evaluate, write the JSON and/or the Figure 4 PNG, keep the mean r on the rig; returns both.
 
     Both paths are checked before the (slow) stepping, and written atomically.
+    ``leave_out`` (a tongue role): the rig is rebuilt without that coil hooked
+    (``meshes`` as for :func:`.blender_rig.build_rig`, for parts not stored in the
+    spec), evaluated with the ``leave_out`` entry, and then rebuilt as it was.
     """
     for path, suffix in ((json_path, ".json"), (plot_path, ".png")):
         if path is not None:
@@ -247,12 +291,40 @@ def save_evaluation(rig_or_collection: Any, json_path: str | os.PathLike | None 
                 raise ValueError(f"{path}: expected a {suffix} file")
             if not p.expanduser().resolve().parent.is_dir():
                 raise ValueError(f"{path}: folder {p.expanduser().resolve().parent} does not exist")
-    tracking = sample_rig(rig_or_collection, frames=frames, jaw=jaw)
+    if leave_out is not None:
+        return _save_left_out(rig_or_collection, json_path, plot_path, frames=frames, jaw=jaw, leave_out=leave_out,
+                              meshes=meshes)
+    result, tracking = _sample_and_write(rig_or_collection, json_path, plot_path, frames, jaw)
+    if store:
+        store_result(rig_or_collection, result)
+    return result, tracking
+
+
+def _sample_and_write(rig: Any, json_path: Any, plot_path: Any, frames: Any, jaw: bool,
+                      ) -> tuple[dict[str, Any], Tracking]:
+    tracking = sample_rig(rig, frames=frames, jaw=jaw)
     result = tracking.evaluate()
     if plot_path is not None:
         tracking.plot(plot_path)
     if json_path is not None:
         write_json(result, json_path)
-    if store:
-        store_result(rig_or_collection, result)
+    return result, tracking
+
+
+def _save_left_out(rig_or_collection: Any, json_path: Any, plot_path: Any, *, frames: Any, jaw: bool,
+                   leave_out: str, meshes: Any) -> tuple[dict[str, Any], Tracking]:
+    from .blender_rig import build_rig
+    from .roles import _role_key
+
+    rig = resolve_rig(rig_or_collection)
+    coll = _recording_of(rig)
+    spec = rig.spec
+    role = _role_key(leave_out, "leave_out")
+    if spec.leave_out == role:
+        return save_evaluation(rig, json_path, plot_path, frames=frames, jaw=jaw, store=False)
+    left = dataclasses.replace(spec, leave_out=role)  # validated: a tongue role with a coil
+    try:
+        result, tracking = _sample_and_write(build_rig(coll, left, meshes=meshes), json_path, plot_path, frames, jaw)
+    finally:
+        build_rig(coll, spec, meshes=meshes)  # the rig as it was
     return result, tracking

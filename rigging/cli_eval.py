@@ -98,6 +98,18 @@ def format_result(result: dict[str, Any]) -> list[str]:
         rmse = "-" if c["rmse_mm"] is None else f"{c['rmse_mm']:.2f}"
         lines.append(f"  {role:<14} vertex {c['vertex']:>6}  r x {_r(rx)}  y {_r(ry)}  z {_r(rz)}  "
                      f"offset {off} mm  rmse {rmse} mm")
+    left = result.get("leave_out")
+    if left:
+        lines.append(f"  left out {left['role']} (between {' and '.join(left['neighbours'])}, "
+                     f"{left['samples']} samples): distance to the coil, mm")
+        for key, label in (("rig", "rig mesh"), ("interpolation", "interpolation"),
+                           ("interpolation_median", "interp. (median fit)"), ("mean_position", "mean position")):
+            m = left[key]
+            if m["mean_mm"] is None:
+                continue
+            rx, ry, rz = m["r"]
+            lines.append(f"    {label:<21} mean {m['mean_mm']:.2f}  median {m['median_mm']:.2f}  "
+                         f"p95 {m['p95_mm']:.2f}  r x {_r(rx)}  y {_r(ry)}  z {_r(rz)}")
     pen = result.get("palate_penetration")
     if pen:
         lines.append(f"  tongue inside the maxilla in {pen['samples_share']:.1%} of samples, deepest "

@@ -30,14 +30,17 @@ import numpy as np
 from ..ema_bvh._atomic import atomic_write
 from .roles import ALL_TONGUE_ROLES
 
-__all__ = ["STD_MIN_MM", "evaluate_tracking", "nearest_vertices", "pearson_axes", "plot_tracking", "write_json"]
+__all__ = ["STD_MIN_MM", "evaluate_leave_out", "evaluate_tracking", "leave_out_neighbours", "leave_out_predictions",
+           "nearest_vertices", "pearson_axes", "plot_tracking", "prediction_metrics", "write_json"]
 
 #: Below this standard deviation (mm) an axis is treated as constant: no correlation defined.
 STD_MIN_MM = 1e-6
+_PRED_COLOURS = ("tab:red", "tab:green", "tab:purple", "tab:gray")
 _AXIS_NAMES = ("x: lateral (left +)", "y: front–back (back +)", "z: vertical (up +)")
 _ROLE_ORDER = (*ALL_TONGUE_ROLES, "jaw", "lower_lip", "upper_lip", "upper_incisor")
 _ROLE_TITLES = {"tongue_tip": "tongue tip (T1)", "tongue_blade": "tongue blade (T2)",
-                "tongue_dorsum": "tongue dorsum (T3)", "jaw": "jaw (lower incisor)"}
+                "tongue_dorsum": "tongue dorsum (T3)", "tongue_4": "tongue T4", "tongue_5": "tongue T5",
+                "tongue_6": "tongue T6", "jaw": "jaw (lower incisor)"}
 
 
 def _traj(name: str, role: str, a: Any) -> np.ndarray:
@@ -132,6 +135,93 @@ def evaluate_tracking(
     }
 
 
+# ----------------------------------------------------------------------------- leave one coil out
+def leave_out_neighbours(tongue_roles: Sequence[str], role: str) -> tuple[str, str]:
+    """The two coils a left-out tongue coil is interpolated between (tip → back order).
+
+    An inner coil: its front and back neighbours.  An end coil (tip or back): the
+    two nearest coils, so the "interpolation" extrapolates along their line.
+    """
+    order = list(tongue_roles)
+    if role not in order:
+        raise ValueError(f"{role!r} is not one of the tongue roles {order}")
+    others = [r for r in order if r != role]
+    if len(others) < 2:
+        raise ValueError(f"leaving {role} out needs two other tongue coils, got {others}")
+    k = order.index(role)
+    if 0 < k < len(order) - 1:
+        return order[k - 1], order[k + 1]
+    return (others[0], others[1]) if k == 0 else (others[-2], others[-1])
+
+
+def _fraction(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Projection of ``p`` on the line a → b as a fraction of |b − a| (per row)."""
+    ab = b - a
+    den = np.einsum("...i,...i->...", ab, ab)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.einsum("...i,...i->...", p - a, ab) / den
+
+
+def leave_out_predictions(coil: np.ndarray, a: np.ndarray, b: np.ndarray, mask: np.ndarray,
+                          coil_bind: np.ndarray, a_bind: np.ndarray, b_bind: np.ndarray) -> dict[str, np.ndarray]:
+    """The three baselines' predictions ``(F, 3)`` of a left-out coil from its neighbours ``a``, ``b`` (mm).
+
+    * ``interpolation``: the point at the bind-frame fraction f₀ of the segment a → b,
+      plus the bind-frame offset (coil − that point), so it is exact at the bind frame;
+    * ``interpolation_median``: the same with f and the offset taken as medians over the
+      valid frames (the best fixed fraction and offset, fitted on the whole recording);
+    * ``mean_position``: the coil held at its mean over the valid frames.
+    """
+    f0 = float(_fraction(coil_bind, a_bind, b_bind))
+    o0 = coil_bind - (a_bind + f0 * (b_bind - a_bind))
+    out = {"interpolation": a + f0 * (b - a) + o0}
+    f = _fraction(coil[mask], a[mask], b[mask])
+    fm = float(np.nanmedian(f)) if mask.any() else f0
+    om = np.nanmedian(coil[mask] - (a[mask] + fm * (b[mask] - a[mask])), axis=0) if mask.any() else o0
+    out["interpolation_median"] = a + fm * (b - a) + om
+    mean = coil[mask].mean(axis=0) if mask.any() else coil_bind
+    out["mean_position"] = np.broadcast_to(mean, coil.shape).copy()
+    return out
+
+
+def prediction_metrics(coil: np.ndarray, predicted: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
+    """Distance from the predicted to the measured coil (mean, median, 95th percentile, mm) and per-axis r."""
+    used = mask & np.isfinite(coil).all(axis=1) & np.isfinite(predicted).all(axis=1)
+    if not used.any():
+        return {"mean_mm": None, "median_mm": None, "p95_mm": None, "r": [None, None, None]}
+    d = np.linalg.norm(predicted[used] - coil[used], axis=1)
+    return {"mean_mm": float(d.mean()), "median_mm": float(np.median(d)), "p95_mm": float(np.percentile(d, 95)),
+            "r": pearson_axes(coil[used], predicted[used])}
+
+
+def evaluate_leave_out(role: str, coil: np.ndarray, vertex: np.ndarray, mask: np.ndarray, coil_bind: np.ndarray,
+                       vertex_bind: np.ndarray, neighbours: tuple[str, str], a: np.ndarray, b: np.ndarray,
+                       a_bind: np.ndarray, b_bind: np.ndarray) -> dict[str, Any]:
+    """The ``"leave_out"`` entry: the rig's prediction of a coil it was not hooked to, beside the baselines.
+
+    The rig predicts the coil by the tongue vertex nearest to it at the bind frame
+    plus their bind-frame offset (``vertex + coil_bind − vertex_bind``), the same
+    way the interpolation baseline adds its bind-frame offset.  All trajectories
+    are ``(F, 3)`` mm on the same samples; ``mask`` the samples where the coil and
+    both neighbours are valid.
+    """
+    coil, vertex, a, b = (np.asarray(x, dtype=np.float64) for x in (coil, vertex, a, b))
+    m = np.asarray(mask, bool) & np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1) \
+        & np.isfinite(coil).all(axis=1)
+    rig = vertex + (np.asarray(coil_bind, float) - np.asarray(vertex_bind, float))
+    preds = leave_out_predictions(coil, a, b, m, np.asarray(coil_bind, float), np.asarray(a_bind, float),
+                                  np.asarray(b_bind, float))
+    out: dict[str, Any] = {"role": role, "neighbours": list(neighbours), "samples": int(m.sum()),
+                           "bind_offset_mm": float(np.linalg.norm(np.asarray(coil_bind) - np.asarray(vertex_bind))),
+                           "rig": prediction_metrics(coil, rig, m)}
+    for name, pred in preds.items():
+        out[name] = prediction_metrics(coil, pred, m)
+    base = out["interpolation"]["mean_mm"]
+    out["rig_vs_interpolation"] = (out["rig"]["mean_mm"] / base) if base and out["rig"]["mean_mm"] is not None \
+        else None
+    return out
+
+
 def nearest_vertices(vertices_bind: Any, coil_positions_bind: Mapping[str, Any]) -> dict[str, int]:
     """Index of the vertex nearest to each coil at the bind frame (both in the same space and unit)."""
     verts = np.asarray(vertices_bind, dtype=np.float64)
@@ -182,10 +272,13 @@ def plot_tracking(
     *,
     valid: Mapping[str, Any] | None = None,
     roles: Sequence[str] | None = None,
+    predictions: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> None:
     """The paper's Figure 4 as a PNG: rows = coils, columns = x/y/z, measured (solid) vs animated (dashed).
 
-    Each panel's title gives r over the valid frames.  Rendered with the Agg
+    Each panel's title gives r over the valid frames.  ``predictions`` ``{role:
+    {name: (F, 3)}}`` adds dotted lines to a role's row (a left-out coil's
+    rig prediction and baselines); the legend names them.  Rendered with the Agg
     canvas directly (no pyplot, no global backend switch), so it works headless
     and inside Blender; written atomically.
     """
@@ -215,6 +308,10 @@ def plot_tracking(
             ax = axes[i, k]
             ax.plot(t, c_plot[:, k], "-", color="tab:blue", lw=1.4, label="measured (coil)")
             ax.plot(t, v_plot[:, k], "--", color="tab:orange", lw=1.4, label="animated (vertex)")
+            for j, (label, pred) in enumerate(((predictions or {}).get(role) or {}).items()):
+                p_arr = np.where(used[:, None], np.asarray(pred, dtype=np.float64), np.nan)
+                ax.plot(t, p_arr[:, k], ":", color=_PRED_COLOURS[j % len(_PRED_COLOURS)], lw=1.2,
+                        label=f"{label} (left-out coil)")
             r_text = "r = n/a (constant)" if r[k] is None else f"r = {r[k]:.3f}"
             ax.set_title(f"{_ROLE_TITLES.get(role, role)} · {r_text}", fontsize=9)
             ax.grid(True, alpha=0.3)
@@ -226,8 +323,13 @@ def plot_tracking(
                 ax.set_ylabel("position (mm)", fontsize=9)
             if i == len(rows) - 1:
                 ax.set_xlabel("time (s)", fontsize=9)
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=2, fontsize=9, frameon=False)
+    handles, labels = [], []
+    for ax in axes[:, 0]:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 3), fontsize=9, frameon=False)
     if title:
         fig.suptitle(title, fontsize=12)
     with atomic_write(path, "wb") as fh:
