@@ -80,7 +80,8 @@ def _add_spec_flags(p: argparse.ArgumentParser) -> None:
     """The RigSpec flags of ``build`` (every one optional)."""
     roles = p.add_mutually_exclusive_group()
     roles.add_argument("--roles", metavar="MAP",
-                       help="role=coil pairs (T1=tt,T2=tb,T3=td,jaw=li …) or a preset name "
+                       help="role=coil pairs (T1=tt,T2=tb,T3=td,jaw=li …; two or more tongue coils tip → back, "
+                            "T4=… behind the dorsum) or a preset name "
                             "(mngu0, mocha, ag501-reidy, synthetic); default: from the coil names")
     roles.add_argument("--roles-file", metavar="F.toml", help="TOML role file ([roles] role = \"coil\", "
                        "optional preset and references)")
@@ -221,10 +222,16 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def print_head_correction(rig: Any) -> None:
-    """The log line saying what head correction did before the rig was built."""
+    """The log lines saying what head correction did before the rig was built, and where the hinge is."""
     hc = getattr(rig, "head_correction", None)
     if hc is not None and hc.message:
         print(f"head correction: {hc.message}", flush=True)
+    hinge = getattr(rig, "hinge", None)
+    if getattr(rig, "jaw_pivot", None) is not None and hinge is not None:
+        where = ", ".join(f"{v:.1f}" for v in hinge.center_mm)
+        how = "given" if rig.spec.hinge_mm is not None else f"anatomical default ({hinge.reason})" \
+            if hinge.fallback else f"fitted, radius {hinge.radius_mm:.1f} mm, rms {hinge.rms_mm:.2f} mm over {hinge.arc_deg:.1f} deg"
+        print(f"jaw hinge: ({where}) mm, {how}; jaw {rig.spec.jaw}", flush=True)
 
 
 def add_build(subparsers: argparse._SubParsersAction) -> None:

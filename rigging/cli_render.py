@@ -193,7 +193,7 @@ def _render_here(args: argparse.Namespace, src: Path, out: Path) -> str:
                 caption=args.caption, view=args.view, fps=args.fps, resolution=args.resolution,
                 render_aa=args.aa, frame=args.frame, name=src.stem, progress=progress)
     return (f"{result.path}: {result.frames} frames at {result.fps:g} fps ({result.duration_s:.2f} s), "
-            f"rendered in {result.seconds:.1f} s")
+            f"rendered in {result.seconds:.1f} s" + (f"; {result.head_correction}" if result.head_correction else ""))
 
 
 def _render_child(command: list[str]) -> str | None:

@@ -86,6 +86,7 @@ class RenderResult:
     seconds: float
     duration_s: float
     fps: float
+    head_correction: str = ""  # what head correction did before the rig was built
 
 
 def set_fps(scene: bpy.types.Scene, fps: float) -> None:
@@ -445,7 +446,7 @@ def render_recording(source: str | os.PathLike | Recording, out_path: str | os.P
     stereo = wav_info(wav).channels > 1 if wav is not None else False
     labs = list(read_labels(labels) if isinstance(labels, str | os.PathLike) else (labels or []))
     spec = spec or RigSpec.from_recording(rec, name=f"EMA {stem}")
-    rec, _ = correct_for_rig(rec, spec.roles, spec.references, enabled=spec.head_correct)  # as build_rig does
+    rec, hc = correct_for_rig(rec, spec.roles, spec.references, enabled=spec.head_correct)  # as build_rig does
     scene = scene if scene is not None else new_scene()
     set_fps(scene, fps)
     coll = add_recording(rec, scene=scene, name=stem)
@@ -458,4 +459,5 @@ def render_recording(source: str | os.PathLike | Recording, out_path: str | os.P
         add_label_markers(setup, labs, audio_offset_s)
         if caption:
             add_captions(setup, labs, audio_offset_s)
-    return render_video(setup, out, stereo=stereo, progress=progress)
+    return dataclasses.replace(render_video(setup, out, stereo=stereo, progress=progress),
+                               head_correction=hc.message)

@@ -66,6 +66,7 @@ def test_hinge_option_from_the_command_line(bpy, tmp_path, capsys, shared_data):
     printed = capsys.readouterr().out
     # the AG501 glasses (Ch1, Ch2) give the head correction, reported with the references' residual
     assert "head correction: head-corrected on Ch1, Ch2" in printed and "residual median" in printed
+    assert "jaw hinge: (" in printed and "; jaw hinge" in printed  # the hinge (fit or default) is reported
     spec = RigSpec.from_dict(json.loads(bpy.data.collections["EMA rig 0021"]["ema_rig_spec"]))
     assert spec.jaw == "hinge" and spec.head_correct
     assert [c.type for c in bpy.data.objects["EMA jaw hinge"].constraints] == ["LOCKED_TRACK"]

@@ -208,7 +208,9 @@ def test_rig_panels_draw(bpy, installed_extension, est_file, draw_panel):
 
     roles = [kw.get("text") for name, args, kw in draw_panel(bpy.types.EMA_PT_rig_roles)
              if name == "prop" and args[1] == "coil_choice"]
-    assert roles[:3] == ["Tongue tip", "Tongue blade", "Tongue dorsum"] and len(roles) == 7
+    # three more tongue rows behind the dorsum since issue 11 (two or more tongue coils, tip → back)
+    assert roles[:6] == ["Tongue tip", "Tongue blade", "Tongue dorsum", "Tongue 4", "Tongue 5", "Tongue 6"]
+    assert len(roles) == 10
 
     rig = bpy.context.scene.ema_rig.rig
     rig.mandible.source = "FILE"
@@ -216,6 +218,7 @@ def test_rig_panels_draw(bpy, installed_extension, est_file, draw_panel):
     assert drawn.count("source") == 3 and drawn.count("filepath") == 1 and "units" in drawn and "axes" in drawn
     drawn = [args[1] for name, args, _ in draw_panel(bpy.types.EMA_PT_rig_options) if name == "prop"]
     assert "hinge_mm" not in drawn and "chain_bones" in drawn
+    assert "head_correct" in drawn and "jaw_mode" in drawn
     rig.hinge_mode = "GIVEN"
     drawn = [args[1] for name, args, _ in draw_panel(bpy.types.EMA_PT_rig_options) if name == "prop"]
     assert "hinge_mm" in drawn
