@@ -32,13 +32,14 @@ def _need_bpy(command: str) -> None:
         raise RuntimeError(f"ema-rig {command} " + _NO_BPY.format(command=command)) from None
 
 
-def _rig_from_blend(args: argparse.Namespace) -> Any:
+def _rig_from_blend(args: argparse.Namespace, command: str = "") -> Any:
     import bpy
 
     from .blender_coils import recording_collections, recording_info
     from .blender_rig import find_rig
 
-    given = [f"--{f.replace('_', '-')}" for f in _SPEC_FLAGS if getattr(args, f, None) is not None]
+    keep = ("leave_out",) if command == "evaluate" else ()  # evaluate rebuilds the rig without the coil
+    given = [f"--{f.replace('_', '-')}" for f in _SPEC_FLAGS if f not in keep and getattr(args, f, None) is not None]
     if given:
         raise ValueError(f"{args.input}: {', '.join(given)} describe a new rig; a .blend input keeps its own rig")
     path = Path(args.input)
@@ -65,7 +66,7 @@ def rig_from_input(args: argparse.Namespace, command: str) -> Any:
     """The rig to work on: the one in a .blend INPUT, or one built now from a recording INPUT."""
     _need_bpy(command)
     if Path(args.input).suffix.lower() == ".blend":
-        return _rig_from_blend(args)
+        return _rig_from_blend(args, command)
     if args.recording is not None:
         raise ValueError("--recording picks a recording inside a .blend input")
     rec = _read(args)
@@ -130,7 +131,9 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     try:
-        result, _ = save_evaluation(rig, args.json, args.plot, frames=args.samples, jaw=args.jaw, store=False)
+        blend = Path(args.input).suffix.lower() == ".blend"
+        result, _ = save_evaluation(rig, args.json, args.plot, frames=args.samples, jaw=args.jaw, store=False,
+                                    leave_out=args.leave_out if blend else None)
     except ImportError as exc:
         raise _missing_module(exc, "evaluate") from None
     for line in format_result(result):

@@ -31,6 +31,7 @@ class Demo:
     rig: Any = None  # blender_rig.Rig
     files: dict[str, Path] = dataclasses.field(default_factory=dict)
     timings_s: dict[str, float] = dataclasses.field(default_factory=dict)
+    notes: list[str] = dataclasses.field(default_factory=list)  # what the steps report (head correction, …)
 
 
 DemoStep = tuple[str, Callable[[Demo], None]]
@@ -70,6 +71,8 @@ def _rig(demo: Demo) -> None:
 
     spec = RigSpec.from_recording(demo.recording, name="EMA synthetic")
     demo.collection, demo.rig = build_scene(demo.recording, spec, name="synthetic", scene=demo.scene)
+    if demo.rig.head_correction is not None and demo.rig.head_correction.message:
+        demo.notes.append(f"head correction: {demo.rig.head_correction.message}")
 
 
 def _sound(demo: Demo) -> None:
@@ -142,8 +145,11 @@ def run_demo(out_dir: str | Path, *, duration_s: float = 3.0, seed: int = 0,
     demo.out_dir.mkdir(parents=True, exist_ok=True)
     for name, step in (DEMO_STEPS if steps is None else steps):
         start = time.perf_counter()
+        seen = len(demo.notes)
         step(demo)
         demo.timings_s[name] = time.perf_counter() - start
         if log is not None:
             log(f"{name:>8}: {demo.timings_s[name]:5.2f} s")
+            for note in demo.notes[seen:]:
+                log(f"          {note}")
     return demo

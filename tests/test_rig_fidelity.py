@@ -132,6 +132,12 @@ def test_leave_out_cli_json(bpy, tmp_path, capsys):
     assert "tongue_blade" not in result["coils"] and "tongue_blade" not in result["mean_roles"]
     assert "left out tongue_blade" in printed and "interpolation" in printed
     assert png.read_bytes()[:4] == b"\x89PNG"
+    # a built .blend: its rig is rebuilt without the coil for the evaluation (the file is not saved)
+    blend = tmp_path / "utt.blend"
+    assert main(["build", str(src), "-o", str(blend), "--no-collision"]) == 0
+    assert main(["evaluate", str(blend), "--leave-out", "tongue_blade", "--json", str(out), "--samples", "80"]) == 0
+    assert json.loads(out.read_text())["leave_out"]["role"] == "tongue_blade"
+    assert main(["export", str(blend), "-o", str(tmp_path / "x.glb"), "--leave-out", "T2"]) == 1
 
 
 @pytest.mark.parametrize("which", ["mocha", "ag501"])
