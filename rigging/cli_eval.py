@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .cli_build import _NO_BPY, _add_spec_flags, _missing_module, _read, spec_from_args
+from .cli_build import _NO_BPY, _add_spec_flags, _missing_module, _read, print_head_correction, spec_from_args
 
 __all__ = ["add_evaluate", "add_export", "format_result", "rig_from_input"]
 
@@ -22,7 +22,7 @@ _SPEC_FLAGS = ("roles", "roles_file", "tongue", "maxilla", "mandible", "tongue_u
                "mandible_units", "tongue_axes", "maxilla_axes", "mandible_axes",
                "maxilla_frame", "mandible_frame", "bind_frame", "chain_bones",
                "hinge", "root_follows_jaw", "volume_preserve", "markers", "marker_radius", "tongue_curve",
-               "skin_weights", "collision", "layout", "units")
+               "skin_weights", "collision", "layout", "units", "jaw_mode", "head_correct", "leave_out")
 
 
 def _need_bpy(command: str) -> None:
@@ -32,13 +32,14 @@ def _need_bpy(command: str) -> None:
         raise RuntimeError(f"ema-rig {command} " + _NO_BPY.format(command=command)) from None
 
 
-def _rig_from_blend(args: argparse.Namespace) -> Any:
+def _rig_from_blend(args: argparse.Namespace, command: str = "") -> Any:
     import bpy
 
     from .blender_coils import recording_collections, recording_info
     from .blender_rig import find_rig
 
-    given = [f"--{f.replace('_', '-')}" for f in _SPEC_FLAGS if getattr(args, f, None) is not None]
+    keep = ("leave_out",) if command == "evaluate" else ()  # evaluate rebuilds the rig without the coil
+    given = [f"--{f.replace('_', '-')}" for f in _SPEC_FLAGS if f not in keep and getattr(args, f, None) is not None]
     if given:
         raise ValueError(f"{args.input}: {', '.join(given)} describe a new rig; a .blend input keeps its own rig")
     path = Path(args.input)
@@ -65,7 +66,7 @@ def rig_from_input(args: argparse.Namespace, command: str) -> Any:
     """The rig to work on: the one in a .blend INPUT, or one built now from a recording INPUT."""
     _need_bpy(command)
     if Path(args.input).suffix.lower() == ".blend":
-        return _rig_from_blend(args)
+        return _rig_from_blend(args, command)
     if args.recording is not None:
         raise ValueError("--recording picks a recording inside a .blend input")
     rec = _read(args)
@@ -77,6 +78,7 @@ def rig_from_input(args: argparse.Namespace, command: str) -> Any:
         _, rig = build_scene(rec, spec, name=Path(args.input).stem, scene=scene)
     except ImportError as exc:
         raise _missing_module(exc, command) from None
+    print_head_correction(rig)
     return rig
 
 
@@ -97,6 +99,18 @@ def format_result(result: dict[str, Any]) -> list[str]:
         rmse = "-" if c["rmse_mm"] is None else f"{c['rmse_mm']:.2f}"
         lines.append(f"  {role:<14} vertex {c['vertex']:>6}  r x {_r(rx)}  y {_r(ry)}  z {_r(rz)}  "
                      f"offset {off} mm  rmse {rmse} mm")
+    left = result.get("leave_out")
+    if left:
+        lines.append(f"  left out {left['role']} (between {' and '.join(left['neighbours'])}, "
+                     f"{left['samples']} samples): distance to the coil, mm")
+        for key, label in (("rig", "rig mesh"), ("interpolation", "interpolation"),
+                           ("interpolation_median", "interp. (median fit)"), ("mean_position", "mean position")):
+            m = left[key]
+            if m["mean_mm"] is None:
+                continue
+            rx, ry, rz = m["r"]
+            lines.append(f"    {label:<21} mean {m['mean_mm']:.2f}  median {m['median_mm']:.2f}  "
+                         f"p95 {m['p95_mm']:.2f}  r x {_r(rx)}  y {_r(ry)}  z {_r(rz)}")
     pen = result.get("palate_penetration")
     if pen:
         lines.append(f"  tongue inside the maxilla in {pen['samples_share']:.1%} of samples, deepest "
@@ -117,7 +131,9 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     try:
-        result, _ = save_evaluation(rig, args.json, args.plot, frames=args.samples, jaw=args.jaw, store=False)
+        blend = Path(args.input).suffix.lower() == ".blend"
+        result, _ = save_evaluation(rig, args.json, args.plot, frames=args.samples, jaw=args.jaw, store=False,
+                                    leave_out=args.leave_out if blend else None)
     except ImportError as exc:
         raise _missing_module(exc, "evaluate") from None
     for line in format_result(result):
@@ -159,8 +175,8 @@ def add_evaluate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", metavar="OUT.png", help="write coil vs vertex trajectories (needs matplotlib)")
     p.add_argument("--samples", type=int, metavar="N",
                    help="evaluate at most N evenly spread samples (default: all up to 4000)")
-    p.add_argument("--jaw", action=argparse.BooleanOptionalAction, default=True,
-                   help="also compare the jaw coil with the mandible (default: yes)")
+    p.add_argument("--no-jaw", dest="jaw", action="store_false", default=True,
+                   help="do not compare the jaw coil with the mandible (default: compare)")
     p.set_defaults(func=_evaluate)
 
 
