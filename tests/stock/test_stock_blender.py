@@ -94,7 +94,6 @@ IMPORTS = [
     ("mocha/fsew0_001_mochalayout_LE.ema", {}),
     ("ag501/0021.pos", {}),
     ("ag501/0021.txt", {}),
-    ("artk/ag500.pos", {}),
     ("artk/ag501.pos", {}),
     ("artk/ag500.txt", {}),
     ("artk/esttrack.bin", {}),
@@ -131,6 +130,11 @@ def test_import_of_a_wrong_file_reports_one_line(scene, tmp_path):
     bad.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 40)
     message = _one_line_error(bpy.ops.ema.import_recording, filepath=str(bad))
     assert "photo.pos" in message
+
+
+def test_implausible_headerless_file_is_refused_in_one_line(scene, shared_data):
+    """ArTK's ag500.pos fixture counts 0, 1, 2 … through every field (angles up to 838°): no articulograph wrote it."""
+    assert "theta" in _one_line_error(bpy.ops.ema.import_recording, filepath=str(shared_data / "artk/ag500.pos"))
 
 
 def test_drag_and_drop_takes_every_recording_format(ext):
