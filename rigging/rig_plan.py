@@ -267,6 +267,6 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
                                                                     spec.maxilla_axes)
         xv = _rigid(placement if spec.maxilla_frame == "tongue" else None, xv)
     else:
-        xv, xf = procedural_maxilla(upper)
+        xv, xf = procedural_maxilla(upper, teeth=True, velum=True)  # the anatomical default
     return RigPlan(spec, roles, frame, bind, q, curves, joints, tv, tf, weights, envelope, mv, mf, xv, xf,
                    hinge, has_jaw, upper, lower, placement, notes)

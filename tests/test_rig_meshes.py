@@ -10,7 +10,12 @@ from scipy.spatial import cKDTree
 from ema_rig.ema_bvh.errors import EmaFormatError
 from ema_rig.rigging.meshes import AXES_PRESETS, axes_matrix, detect_units, load_mesh, subdivide_to_edge
 from ema_rig.rigging.placement import fit_tongue_placement, place_tongue_mesh, upper_profile
-from ema_rig.rigging.procedural import procedural_mandible, procedural_maxilla, procedural_tongue
+from ema_rig.rigging.procedural import (
+    LOWER_EDGE_ABOVE_COIL_MM,
+    procedural_mandible,
+    procedural_maxilla,
+    procedural_tongue,
+)
 from ema_rig.rigging.sweep import signed_volume, tube, uv_sphere
 from ema_rig.rigging.tongue_curve import midline_points
 
@@ -208,17 +213,33 @@ def test_procedural_mandible_and_maxilla():
     hinge, incisor = np.array([0.0, 80.0, 20.0]), np.array([0.0, 2.0, -12.0])
     mv, mf = procedural_mandible(hinge, incisor)
     mesh = _closed(mv, mf)
-    assert 1000 < len(mv) < 6000 and mesh.body_count == 1
-    assert 90 < np.ptp(mv[:, 0]) < 115  # condyle to condyle
+    # body, two condyle heads, alveolar ridge and 14 crowns, each closed
+    assert 3000 < len(mv) < 12000 and mesh.body_count == 18
+    assert all(part.is_watertight and part.volume > 0 for part in mesh.split(only_watertight=False))
+    body = _closed(*procedural_mandible(hinge, incisor, teeth=False))
+    assert body.body_count == 1 and 90 < np.ptp(body.vertices[:, 0]) < 115  # condyle to condyle
+    assert 95 < np.ptp(mv[:, 0]) < 125  # with the condyle heads
     for side in (1, -1):  # the rami end in condyles on the hinge axis
         ramus = mv[side * mv[:, 0] > 40]
         top = ramus[np.argmax(ramus[:, 2])]
         assert np.linalg.norm(top[1:] - hinge[1:]) < 12
-    assert mv[np.abs(mv[:, 0]) < 5, 2].max() == pytest.approx(incisor[2], abs=4)  # chin top at the incisor
-    xv, xf = procedural_maxilla(np.zeros(3), palate_mm=np.array([[0, 0, 0], [0, 25, 16.5], [0, 65, 8.0]]))
+    chin = body.vertices[np.abs(body.vertices[:, 0]) < 5, 2].max()
+    assert chin == pytest.approx(incisor[2], abs=4)  # chin top at the incisor coil
+    # the lower incisal edge above the coil, the crowns 50-60 mm wide across the molars
+    front = mv[(np.abs(mv[:, 0]) < 4) & (mv[:, 1] < incisor[1] + 8)]
+    assert front[:, 2].max() == pytest.approx(incisor[2] + LOWER_EDGE_ABOVE_COIL_MM, abs=0.6)
+    xv, xf = procedural_maxilla(np.zeros(3), palate_mm=np.array([[0, 0, 0], [0, 25, 16.5], [0, 65, 8.0]]),
+                                teeth=True, velum=True)
     xmesh = trimesh.Trimesh(xv, xf, process=False)
-    assert xmesh.is_watertight and xmesh.body_count == 2 and 1000 < len(xv) < 6000
+    # toothed arch on the ridge, vault, velum
+    assert xmesh.is_watertight and xmesh.body_count == 3 and 2000 < len(xv) < 9000
     assert xv[:, 2].max() > 12  # the vault
+    incisal = xv[(np.abs(xv[:, 0]) < 3) & (xv[:, 1] < 8)]
+    assert incisal[:, 2].min() == pytest.approx(0.0, abs=0.5) and incisal[:, 1].min() == pytest.approx(0.0, abs=1.5)
+    velum = xv[xv[:, 1] > 47]  # behind the hard palate: the velum, hanging down and back
+    assert len(velum) and velum[:, 1].max() > 60 and velum[:, 2].min() < 8
+    bare = trimesh.Trimesh(*procedural_maxilla(np.zeros(3)), process=False)
+    assert bare.body_count == 2 and bare.is_watertight
 
 
 def test_tube_and_sphere():
