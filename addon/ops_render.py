@@ -67,8 +67,9 @@ class EMA_OT_render_video(bpy.types.Operator):
                 result = render_open_recording(
                     recording, out, spec=spec, meshes=meshes, view=settings.view,
                     resolution=tuple(settings.resolution), fps=settings.fps, audio=audio,
-                    audio_offset_s=settings.audio_offset_s, labels=None if settings.caption else False,
-                    caption=settings.caption, progress=lambda done, total: wm.progress_update(done / max(total, 1)))
+                    audio_offset_s=settings.audio_offset_s,
+                    labels=None if settings.caption or settings.strip.strip() else False,
+                    caption=settings.caption, strip=settings.strip.strip() or None, progress=lambda done, total: wm.progress_update(done / max(total, 1)))
             finally:
                 wm.progress_end()
         except _ERRORS as exc:

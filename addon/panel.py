@@ -252,6 +252,7 @@ class EMA_PT_render(_RigSection, bpy.types.Panel):
             layout.prop(settings, "audio_path")
             layout.prop(settings, "audio_offset_s")
         layout.prop(settings, "caption")
+        layout.prop(settings, "strip")
         layout.operator("ema.render_video", icon="RENDER_ANIMATION")
 
 

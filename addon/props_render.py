@@ -30,6 +30,10 @@ class EMA_PG_render(bpy.types.PropertyGroup):
                                description="WAV file to use instead of the one found next to the recording")
     audio_offset_s: FloatProperty(name="Audio Offset", default=0.0, unit="TIME_ABSOLUTE",
                                   description="EMA time of the first audio sample (s)")
+    strip: StringProperty(name="Data Strip", default="",
+                          description="Rows of a strip under the view: waveform or spectrogram, then signals "
+                                      "such as T1.z, T1.speed, UL-LL (comma-separated; empty for none); "
+                                      "the labels found next to the recording come as its last row")
     caption: BoolProperty(name="Captions", default=False,
                           description="Show the labels found next to the recording as captions")
 

@@ -8,7 +8,11 @@ by side (FXAA, 1280x360); (b) end to end for a 3-second synthetic utterance:
 read the EST file, build the rig, render the MP4 with its sound (640x360 FXAA,
 25 fps), in this process and as a fresh ``ema-rig render`` process (bpy import
 included); (c) ``ema-rig render --jobs 1`` versus ``--jobs 2`` on a batch of 4
-utterances (320x180, OFF): one process per file either way.
+utterances (320x180, OFF): one process per file either way; (d) seconds per frame
+of a 640x360 FXAA sagittal video without and with the data strip
+(``strip="waveform,T1.z,jaw"``, 216 px under the view, the labels as its last
+row): the strip is drawn once, so only a cursor moves per frame.  ``--strip-only``
+runs (d) alone.
 """
 
 from __future__ import annotations
@@ -37,6 +41,35 @@ def per_frame(tmp: Path, frames: int) -> list[tuple[str, float]]:
         with quiet_stdout(True):  # Blender's per-frame log
             result = render.render_video(setup, tmp / f"{view}_{aa}.mp4")
         rows.append((f"{view} {setup.size[0]}x{setup.size[1]} render_aa={aa}", result.seconds / result.frames))
+    return rows
+
+
+def with_strip(tmp: Path, frames: int) -> list[tuple[str, float]]:
+    from ema_rig.ema_bvh.labels import Label
+    from ema_rig.ema_bvh.synth import synthetic_audio, synthetic_speaker, write_wav
+    from ema_rig.rigging import render
+    from ema_rig.rigging.blender_scene import build_scene, new_scene
+    from ema_rig.rigging.cli_render import quiet_stdout
+
+    rec, truth = synthetic_speaker(duration_s=frames / 25)
+    wav = write_wav(tmp / "strip.wav", synthetic_audio(truth, 16000), 16000)
+    labels = [Label(0.0, 0.3 * rec.duration_s, "ta"), Label(0.3 * rec.duration_s, rec.duration_s, "ka")]
+    rows = []
+    for strip in (False, True):
+        scene = new_scene()
+        render.set_fps(scene, 25)
+        _, rig = build_scene(rec, None, name="bench", scene=scene)
+        setup = render.setup_render(scene, rig, resolution=(640, 360), render_aa="FXAA", composite=strip or None)
+        render.add_audio(setup, wav)
+        start = time.perf_counter()
+        if strip:
+            render.add_data_strip(setup, rec, ["waveform", "T1.z", "jaw"], wav=wav, labels=labels, folder=tmp)
+        drawn = time.perf_counter() - start
+        with quiet_stdout(True):
+            result = render.render_video(setup, tmp / f"strip_{strip}.mp4")
+        label = f"sagittal 640x{setup.scene.render.resolution_y} FXAA" + (" + strip (drawing included)" if strip
+                                                                           else "")
+        rows.append((label, (result.seconds + drawn) / result.frames))
     return rows
 
 
@@ -87,12 +120,16 @@ def batch(tmp: Path, seconds: float) -> list[tuple[str, float]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=20, help="frames per render_aa setting (default 20)")
+    ap.add_argument("--strip-only", action="store_true", help="only (d): with and without the data strip")
     ap.add_argument("--batch-seconds", type=float, default=1.0, help="length of each batch utterance (s)")
     args = ap.parse_args()
     import bpy  # noqa: F401 - fail early without Blender
 
     with tempfile.TemporaryDirectory(prefix="bench-render-") as d:
         tmp = Path(d)
+        if args.strip_only:
+            _print_strip(with_strip(tmp, args.frames))
+            return
         print("(a) seconds per frame (MP4, setup excluded)")
         for label, value in per_frame(tmp, args.frames):
             print(f"  {label:<45} {value:6.3f} s/frame")
@@ -104,6 +141,14 @@ def main() -> None:
         for label, value in rows:
             print(f"  {label:<45} {value:6.1f} s")
         print(f"  speed-up of --jobs 2 over --jobs 1: {rows[0][1] / rows[1][1]:.2f}x")
+        _print_strip(with_strip(tmp, args.frames))
+
+
+def _print_strip(rows: list[tuple[str, float]]) -> None:
+    print("(d) seconds per frame without and with the data strip (waveform,T1.z,jaw + labels)")
+    for label, value in rows:
+        print(f"  {label:<45} {value:6.3f} s/frame")
+    print(f"  the strip adds {rows[1][1] / rows[0][1] - 1:+.0%}")
 
 
 if __name__ == "__main__":

@@ -191,7 +191,8 @@ def _render_here(args: argparse.Namespace, src: Path, out: Path) -> str:
                 rec, out, spec, audio=_companion(args.audio, args.no_audio, src, (".wav",)),
                 audio_offset_s=args.audio_offset, labels=_companion(args.labels, args.no_labels, src, LABEL_SUFFIXES),
                 caption=args.caption, view=args.view, fps=args.fps, resolution=args.resolution,
-                render_aa=args.aa, frame=args.frame, name=src.stem, progress=progress)
+                render_aa=args.aa, frame=args.frame, name=src.stem, progress=progress,
+                strip=getattr(args, "strip", None), strip_height=getattr(args, "strip_height", None))
     return (f"{result.path}: {result.frames} frames at {result.fps:g} fps ({result.duration_s:.2f} s), "
             f"rendered in {result.seconds:.1f} s")
 
@@ -282,6 +283,10 @@ def add_render(subparsers: argparse._SubParsersAction) -> None:
                         "the input): timeline markers at the label starts")
     labels.add_argument("--no-labels", action="store_true", help="ignore label files")
     p.add_argument("--caption", action="store_true", help="show each label as a caption while it lasts")
+    p.add_argument("--strip", metavar="ROWS",
+                   help="a data strip under the view: waveform or spectrogram, then signals and coils, e.g. "
+                        "waveform,T1.z,jaw or spectrogram,T1.speed,UL-LL (the labels come as its last row)")
+    p.add_argument("--strip-height", type=int, metavar="PX", help="height of the strip (default 0.6 x the view's)")
     p.add_argument("--view", choices=("sagittal", "oblique", "both"), default="sagittal",
                    help="sagittal (orthographic, face to the left), oblique (3-D) or both side by side")
     p.add_argument("--frame", choices=("all", "rig"), default="all",

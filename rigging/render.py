@@ -37,7 +37,7 @@ from .rig_read import recording_from_collection
 from .spec import RigSpec
 
 __all__ = ["AA_MODES", "COLORS", "FRAMINGS", "ROLE_COLORS", "VIEWS", "RenderResult", "RenderSetup", "add_audio",
-           "add_captions", "add_label_markers", "check_video_path", "render_recording", "render_still",
+           "add_captions", "add_data_strip", "add_label_markers", "check_video_path", "render_recording", "render_still",
            "render_video", "scene_points", "set_fps", "setup_render"]
 
 VIEWS = ("sagittal", "oblique", "both")
@@ -45,7 +45,7 @@ FRAMINGS = ("all", "rig")
 AA_MODES = ("OFF", "FXAA", "5", "8", "11", "16", "32")
 #: Linear RGBA per rig part (Workbench object colours; alpha < 1 is drawn semi-transparent).
 COLORS: dict[str, tuple[float, float, float, float]] = {
-    "tongue": (0.80, 0.22, 0.26, 1.0), "mandible": (0.86, 0.83, 0.74, 1.0),
+    "tongue": (0.80, 0.22, 0.26, 1.0), "mandible": (0.86, 0.83, 0.74, 0.6),
     "maxilla": (0.86, 0.83, 0.74, 0.35), "background": (0.6, 0.6, 0.6, 1.0)}  # 0.6 linear ≈ 0.8 sRGB
 #: Marker colour per coil role ("reference": head reference coils, "": anything else).
 ROLE_COLORS: dict[str, tuple[float, float, float, float]] = {
@@ -323,6 +323,62 @@ def add_captions(setup: RenderSetup, labels: Sequence[Any], audio_start_s: float
     return strips
 
 
+def add_data_strip(setup: RenderSetup, rec: Recording, rows: Sequence[str], *, wav: str | os.PathLike | None = None,
+                   audio_start_s: float = 0.0, labels: Sequence[Any] = (), height: int | None = None,
+                   folder: str | os.PathLike | None = None) -> Any:
+    """Put the data strip (:func:`.strip.draw_strip`) under the 3-D view, with a cursor at the frame's time.
+
+    Needs a composite output scene (``setup_render(..., composite=True)``): the view's
+    scene strips move up, the output grows by ``height`` px (default 0.6 × the view's
+    height), the strip is drawn once as an image strip, and a 2-px colour strip per frame at
+    that frame's time is the cursor, so a frame costs no more than compositing three strips.  ``folder``: where the PNG goes (default:
+    Blender's temporary folder); it must stay there until the video is written.
+    Returns the :class:`.strip.StripImage`.
+    """
+    from .strip import draw_strip
+
+    sc = setup.scene
+    if sc == setup.source:
+        raise ValueError("the data strip needs a composite output scene: setup_render(..., composite=True)")
+    w_out, h_view = sc.render.resolution_x, setup.size[1]
+    sh = int(height if height is not None else round(0.3 * h_view) * 2)
+    if sh < 16 or sh % 2:
+        raise ValueError(f"strip height {sh}: must be even and at least 16 px (H.264)")
+    r = sc.render
+    rate = r.fps / r.fps_base
+    n = sc.frame_end - sc.frame_start + 1
+    t0 = setup.t0_s
+    t1 = t0 + max(n - 1, 1) / rate
+    folder = Path(folder) if folder is not None else Path(bpy.app.tempdir or os.environ.get("TMPDIR", "/tmp"))
+    png = folder / f"ema_strip_{os.getpid()}_{id(setup):x}.png"
+    image = draw_strip(rec, rows, png, (w_out, sh), wav=wav, audio_start_s=audio_start_s, labels=labels,
+                       t_range=(t0, t1))
+    r.resolution_y = h_view + sh
+    editor = sc.sequence_editor
+    for strip in list(editor_strips(editor)):
+        if strip.type == "SCENE":
+            strip.transform.offset_y = sh / 2
+        elif strip.type == "TEXT":  # captions stay at the bottom of the 3-D view
+            strip.location = (strip.location[0], (sh + strip.location[1] * h_view) / (h_view + sh))
+    strips = editor_strips(editor)
+    img = strips.new_image("EMA data strip", str(png), channel=20, frame_start=sc.frame_start,
+                           fit_method="ORIGINAL")
+    img.frame_final_duration = n
+    img.transform.offset_y = -h_view / 2
+    # the cursor: a 2-px colour strip per frame, each where its frame's time is (keyed strip
+    # transforms are not evaluated when the sequencer renders in 5.0, so no animation is used)
+    one = {"length": 1} if bpy.app.version >= (5, 0, 0) else {}
+    for k in range(n):
+        frame = sc.frame_start + k
+        span = one or {"frame_end": frame + 1}
+        cursor = strips.new_effect(f"EMA strip cursor {k}", "COLOR", channel=21, frame_start=frame, **span)
+        cursor.color = (0.85, 0.05, 0.05)
+        tf = cursor.transform
+        tf.scale_x, tf.scale_y = 2.0 / w_out, sh / (h_view + sh)
+        tf.offset_x, tf.offset_y = image.x_of(t0 + k / rate) - w_out / 2, -h_view / 2
+    return image
+
+
 def check_video_path(path: str | os.PathLike) -> Path:
     """The absolute output path; ValueError unless it ends in ``.mp4`` in an existing folder."""
     out = Path(path).expanduser().resolve()
@@ -414,7 +470,8 @@ def render_recording(source: str | os.PathLike | Recording, out_path: str | os.P
                      resolution: Sequence[int] = (640, 360), render_aa: str = "FXAA", frame: str = "all",
                      meshes: Mapping[str, Any] | None = None, layout: str | None = None, units: str | None = None,
                      name: str | None = None, progress: Callable[[int, int], None] | None = None,
-                     scene: bpy.types.Scene | None = None) -> RenderResult:
+                     scene: bpy.types.Scene | None = None, strip: str | Sequence[str] | None = None,
+                     strip_height: int | None = None) -> RenderResult:
     """Read (or take) a recording, rig it in a new empty file and render it to ``out_path`` (MP4).
 
     ``audio``/``labels``: a file; None looks next to a recording file
@@ -422,6 +479,8 @@ def render_recording(source: str | os.PathLike | Recording, out_path: str | os.P
     also be a list of Label.  Audio sample 0 (and label time 0) sits at EMA
     time ``audio_offset_s``.  Replaces the file open in Blender, unless ``scene``
     (an empty scene to build in) is given: then the rest of the file is left alone.
+    ``strip``: rows of a data strip under the view (``"waveform,T1.z,jaw"``, see
+    :func:`.strip.parse_strip`), ``strip_height`` px high (default 0.6 × the view's height).
     """
     from ..ema_bvh.audio import wav_info
     from ..ema_bvh.labels import LABEL_SUFFIXES, find_companion, read_labels
@@ -445,16 +504,29 @@ def render_recording(source: str | os.PathLike | Recording, out_path: str | os.P
     stereo = wav_info(wav).channels > 1 if wav is not None else False
     labs = list(read_labels(labels) if isinstance(labels, str | os.PathLike) else (labels or []))
     spec = spec or RigSpec.from_recording(rec, name=f"EMA {stem}")
+    rows = None
+    if strip:
+        from .strip import parse_strip
+
+        rows = parse_strip(strip, rec.coils)  # before any work: a bad signal name fails now
     scene = scene if scene is not None else new_scene()
     set_fps(scene, fps)
     coll = add_recording(rec, scene=scene, name=stem)
     rig = build_rig(coll, spec, scene=scene, meshes=meshes)
     setup = setup_render(scene, rig, view=view, resolution=resolution, render_aa=render_aa, frame=frame,
-                         composite=True if caption else None)
+                         composite=True if caption or rows else None)
     if wav is not None:
         add_audio(setup, wav, audio_offset_s)
     if labs:
         add_label_markers(setup, labs, audio_offset_s)
         if caption:
             add_captions(setup, labs, audio_offset_s)
-    return render_video(setup, out, stereo=stereo, progress=progress)
+    image = None
+    try:
+        if rows:
+            image = add_data_strip(setup, rec, rows, wav=wav, audio_start_s=audio_offset_s, labels=labs,
+                                   height=strip_height)
+        return render_video(setup, out, stereo=stereo, progress=progress)
+    finally:
+        if image is not None:
+            image.path.unlink(missing_ok=True)

@@ -53,11 +53,13 @@ def render_open_recording(recording: bpy.types.Collection, out_path: str | os.Pa
                           render_aa: str = "FXAA", audio: str | os.PathLike | bool | None = None,
                           audio_offset_s: float = 0.0, labels: str | os.PathLike | bool | None = None,
                           caption: bool = False, progress: Callable[[int, int], None] | None = None,
+                          strip: str | Sequence[str] | None = None, strip_height: int | None = None,
                           ) -> RenderResult:
     """Render ``recording`` (a recording collection of the open file) to ``out_path`` (MP4, with sound).
 
     ``audio``/``labels``: a file, False for none, None to look next to the
-    recording's source file.  ``spec``/``meshes`` as for :func:`.blender_rig.build_rig`
+    recording's source file.  ``strip``/``strip_height``: the data strip under the view, as for
+    :func:`.render.render_recording`.  ``spec``/``meshes`` as for :func:`.blender_rig.build_rig`
     (default: the rig settings the coil names suggest, built-in meshes).  The
     open file's scenes, frame and selection are as they were afterwards.
     """
@@ -80,7 +82,8 @@ def render_open_recording(recording: bpy.types.Collection, out_path: str | os.Pa
         scene = bpy.data.scenes.new(f"EMA render {name}")
         return render_recording(rec, out, spec, audio=audio, audio_offset_s=audio_offset_s, labels=labels,
                                 caption=caption, view=view, fps=fps, resolution=resolution, render_aa=render_aa,
-                                meshes=meshes, name=name, progress=progress, scene=scene)
+                                meshes=meshes, name=name, progress=progress, scene=scene,
+                                strip=strip, strip_height=strip_height)
     finally:
         if window is not None and shown is not None:
             window.scene = shown
