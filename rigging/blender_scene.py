@@ -16,6 +16,7 @@ import bpy
 
 from ..ema_bvh.recording import Recording
 from .blender_coils import add_recording, recording_info
+from .outputs import check_output_path
 from .spec import RigSpec
 
 __all__ = ["add_sound_strip", "all_strips", "editor_strips", "set_media_type", "build_scene", "check_blend_path", "new_scene", "save_blend"]
@@ -45,14 +46,7 @@ def new_scene() -> bpy.types.Scene:
 
 def check_blend_path(path: str | os.PathLike) -> Path:
     """The absolute output path; ValueError unless it ends in ``.blend`` in an existing folder."""
-    out = Path(path).expanduser().resolve()
-    if out.suffix.lower() != ".blend":
-        raise ValueError(f"{path}: the output must be a .blend file")
-    if not out.parent.is_dir():
-        raise ValueError(f"{path}: folder {out.parent} does not exist")
-    if out.is_dir():
-        raise ValueError(f"{path}: is a folder")
-    return out
+    return check_output_path(path, (".blend",), "a .blend file")
 
 
 def save_blend(path: str | os.PathLike) -> Path:

@@ -129,13 +129,31 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     from .export import check_glb_path
+    from .web_page import check_html_path
 
-    out = check_glb_path(args.output)  # before building anything
+    page = Path(args.output).suffix.lower() in (".html", ".htm")
+    out = check_html_path(args.output) if page else check_glb_path(args.output)  # before building anything
     rig = rig_from_input(args, "export")
-    from .export import export_gltf
-
     start = time.perf_counter()
-    export_gltf(rig, out, frame_step=args.frame_step, markers=args.coil_markers)
+    if page:
+        from .export_page import export_page
+
+        wav = False if args.no_audio else (Path(args.audio) if args.audio else None)
+        if wav is None and Path(args.input).suffix.lower() != ".blend":
+            from ..ema_bvh.labels import find_companion
+
+            wav = find_companion(args.input, (".wav",)) or False
+        labels = Path(args.labels) if args.labels else None
+        if labels is None and Path(args.input).suffix.lower() != ".blend":
+            from ..ema_bvh.labels import LABEL_SUFFIXES, find_companion
+
+            labels = find_companion(args.input, LABEL_SUFFIXES) or False
+        export_page(rig, out, wav=wav, labels=labels, audio_start_s=args.audio_offset, frame_step=args.frame_step,
+                    markers=args.coil_markers)
+    else:
+        from .export import export_gltf
+
+        export_gltf(rig, out, frame_step=args.frame_step, markers=args.coil_markers)
     print(f"{out}: {rig.collection.name}, {out.stat().st_size / 1e6:.2f} MB in {time.perf_counter() - start:.1f} s")
     return 0
 
@@ -166,12 +184,19 @@ def add_evaluate(subparsers: argparse._SubParsersAction) -> None:
 
 def add_export(subparsers: argparse._SubParsersAction) -> None:
     """``ema-rig export INPUT … -o OUT.glb``."""
-    p = subparsers.add_parser("export", help="write the animated rig as glTF 2.0 binary (.glb)",
+    p = subparsers.add_parser("export", help="write the animated rig as glTF 2.0 binary (.glb) or a web page (.html)",
                               description="Build (or open) the rig, bake its animation and write a .glb with "
                                           "the skinned tongue, the animated mandible, the maxilla and the "
-                                          "coil markers.")
+                                          "coil markers, or (OUT.html) one self-contained web page that plays "
+                                          "it with its sound.")
     _common(p)
-    p.add_argument("-o", "--output", required=True, metavar="OUT.glb", help="the .glb to write")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.glb|OUT.html",
+                   help="the .glb or .html to write (format from the extension)")
+    p.add_argument("--audio", metavar="WAV", help="page: the sound (default: the WAV found next to the input)")
+    p.add_argument("--no-audio", action="store_true", help="page: without sound")
+    p.add_argument("--labels", metavar="FILE", help="page: the label tier (default: found next to the input)")
+    p.add_argument("--audio-offset", type=float, default=0.0, metavar="S",
+                   help="page: EMA time (s) of the first audio sample (default 0)")
     p.add_argument("--frame-step", type=int, default=1, metavar="N", help="key every N scene frames (default 1)")
     p.add_argument("--coil-markers", action=argparse.BooleanOptionalAction, default=True,
                    help="include the coil marker spheres (default: yes)")

@@ -39,6 +39,7 @@ from .blender_anim import new_channels, write_fcurve
 from .blender_coils import recording_info
 from .export_residual import add_residual_keys, extra_modifiers, residual_offsets, skin_weights
 from .glb import add_weights_animation
+from .outputs import check_output_path
 from .rig_read import sample_frames
 from .trs_split import continuous_quaternions, split_shear
 
@@ -72,14 +73,7 @@ GLTF_OPTIONS: dict[str, Any] = {
 
 def check_glb_path(path: str | os.PathLike) -> Path:
     """The absolute output path; ValueError unless it ends in ``.glb`` in an existing folder."""
-    out = Path(path).expanduser().resolve()
-    if out.suffix.lower() != ".glb":
-        raise ValueError(f"{path}: the output must be a .glb file (glTF 2.0 binary)")
-    if not out.parent.is_dir():
-        raise ValueError(f"{path}: folder {out.parent} does not exist")
-    if out.is_dir():
-        raise ValueError(f"{path}: is a folder")
-    return out
+    return check_output_path(path, (".glb",), "a .glb file (glTF 2.0 binary)")
 
 
 # ----------------------------------------------------------------------------- Blender side

@@ -33,6 +33,7 @@ from ..ema_bvh.recording import Recording
 from .blender_coils import add_recording, recording_collections, recording_info
 from .blender_rig import Rig, build_rig
 from .blender_scene import add_sound_strip, all_strips, editor_strips, new_scene, set_media_type
+from .outputs import check_output_path
 from .rig_read import recording_from_collection
 from .spec import RigSpec
 
@@ -381,14 +382,7 @@ def add_data_strip(setup: RenderSetup, rec: Recording, rows: Sequence[str], *, w
 
 def check_video_path(path: str | os.PathLike) -> Path:
     """The absolute output path; ValueError unless it ends in ``.mp4`` in an existing folder."""
-    out = Path(path).expanduser().resolve()
-    if out.suffix.lower() != ".mp4":
-        raise ValueError(f"{path}: the output must be an .mp4 file")
-    if not out.parent.is_dir():
-        raise ValueError(f"{path}: folder {out.parent} does not exist")
-    if out.is_dir():
-        raise ValueError(f"{path}: is a folder")
-    return out
+    return check_output_path(path, (".mp4",), "an .mp4 file")
 
 
 def render_still(setup: RenderSetup, frame: int, path: str | os.PathLike) -> Path:
