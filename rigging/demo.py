@@ -86,15 +86,25 @@ def _save(demo: Demo) -> None:
     demo.files["blend"] = save_blend(demo.out_dir / "demo.blend")
 
 
+#: The demo video's data strip: the sound, the tongue tip's height and the jaw coil (y, z / x, y, z).
+DEMO_STRIP = ("waveform", "T1.z", "jaw")
+
+
 def _render(demo: Demo) -> None:
     from .cli_render import quiet_stdout
-    from .render import render_video, setup_render
+    from .render import add_audio, add_data_strip, render_video, setup_render
 
     # small and FXAA keep the demo short on a CPU (about 0.2 s per frame on 2 cores); the scene's own fps
     frames = demo.scene.frame_start, demo.scene.frame_end
-    setup = setup_render(demo.scene, demo.rig, view="sagittal", resolution=(480, 270), render_aa="FXAA")
-    with quiet_stdout(True):  # Blender logs every frame; the demo prints its own step times
-        demo.files["mp4"] = render_video(setup, demo.out_dir / "demo.mp4").path
+    setup = setup_render(demo.scene, demo.rig, view="sagittal", resolution=(480, 270), render_aa="FXAA",
+                         frame="rig", composite=True)
+    add_audio(setup, demo.files["wav"])
+    image = add_data_strip(setup, demo.recording, DEMO_STRIP, wav=demo.files["wav"], folder=demo.out_dir)
+    try:
+        with quiet_stdout(True):  # Blender logs every frame; the demo prints its own step times
+            demo.files["mp4"] = render_video(setup, demo.out_dir / "demo.mp4").path
+    finally:
+        image.path.unlink(missing_ok=True)
     demo.scene.frame_start, demo.scene.frame_end = frames  # later steps see the scene's own range
 
 
@@ -118,6 +128,15 @@ def _export(demo: Demo) -> None:
     demo.files["glb"] = export_gltf(demo.rig, demo.out_dir / "demo.glb")
 
 
+def _page(demo: Demo) -> None:
+    from .web_page import write_page
+
+    r = demo.scene.render
+    demo.files["html"] = write_page(demo.files["glb"], demo.out_dir / "demo.html", wav=demo.files["wav"],
+                                    title="ema-rig demo: synthetic speaker", fps=r.fps / r.fps_base,
+                                    duration_s=demo.recording.duration_s)
+
+
 #: The demo, in order; append ``(name, function)`` pairs to extend it.
 DEMO_STEPS: list[DemoStep] = [
     ("speaker", _speaker),
@@ -130,6 +149,7 @@ DEMO_STEPS: list[DemoStep] = [
     ("save", _save),
     ("render", _render),
     ("export", _export),
+    ("page", _page),
 ]
 
 

@@ -272,10 +272,11 @@ def _velum(start: np.ndarray, x0: float, palate_mm: np.ndarray | None, length_mm
 
 
 def _toothed_arch(origin: np.ndarray, half_width: float, depth: float, table: np.ndarray, edge_z: float,
-                  rise_mm: float, n_around: int, gum_mm: float = 12.0) -> tuple[np.ndarray, np.ndarray]:
+                  rise_mm: float, n_around: int, gum_mm: float = 12.0,
+                  notch_mm: float = 1.6) -> tuple[np.ndarray, np.ndarray]:
     """The upper teeth and alveolar ridge as one closed tube along the arch (one part, as the collision
-    wants): each section reaches from ``gum_mm`` above the incisal edges (the ridge) down to its crown's edge,
-    with notches between the crowns, the sides as thick as each crown."""
+    wants): each section reaches from ``gum_mm`` above the incisal edges (the ridge) down to its crown's
+    edge, as thick as its crown, with ``notch_mm`` deep notches between the crowns on the labial side."""
     xy, s = _arch(origin, half_width, depth)
     widths = table[:, 0] * s[-1] / table[:, 0].sum()
     ends = np.concatenate([[0.0], np.cumsum(widths)])
@@ -285,10 +286,16 @@ def _toothed_arch(origin: np.ndarray, half_width: float, depth: float, table: np
     f = (si - ends[k]) / widths[k]  # 0..1 across each crown
     notch = np.clip(1.0 - np.sin(np.pi * f), 0.0, 1.0) ** 3  # 1 between crowns, 0 mid-crown
     height = table[k, 1]
-    bottom = edge_z + rise_mm * si / s[-1] + 2.2 * notch
-    top = edge_z + rise_mm * si / s[-1] + np.maximum(height + 1.5, gum_mm)
-    thick = np.minimum(0.5 * table[k, 2], 4.5) * (1.0 - 0.25 * notch)
+    bottom = edge_z + rise_mm * si / s[-1]
+    top = bottom + np.maximum(height + 1.5, gum_mm)
+    # the notches between crowns cut the labial side only: the lingual side, which the tongue
+    # touches, stays smooth (a concave lingual surface lets the collision's Shrinkwrap miss)
+    cut = 0.5 * notch_mm * notch
+    thick = np.minimum(0.5 * table[k, 2], 4.5) - cut
     pts = np.column_stack([np.interp(si, s, xy[:, 0]), np.interp(si, s, xy[:, 1])])
+    normal = np.gradient(pts, axis=0)[:, ::-1] * np.array([1.0, -1.0])  # the +x side's outward normal
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    pts = pts - cut[:, None] * normal  # half the notch inwards, half the thickness less: lingual face fixed
     right = np.column_stack([pts, 0.5 * (top + bottom)])
     left = right[::-1].copy()
     left[:, 0] = 2 * origin[0] - left[:, 0]
@@ -297,7 +304,7 @@ def _toothed_arch(origin: np.ndarray, half_width: float, depth: float, table: np
     half_t = np.concatenate([thick[::-1], thick[1:]])
     outward = path - np.array([origin[0], origin[1] + 0.6 * depth, 0.0])
     outward[:, 2] = 0.0
-    return tube(path, outward, half_t, half_h, n_around=n_around, exponent=3.0)
+    return tube(path, outward, half_t, half_h, n_around=n_around, exponent=2.0)
 
 
 def procedural_maxilla(incisor_mm: np.ndarray, palate_mm: np.ndarray | None = None, *,

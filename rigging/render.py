@@ -46,7 +46,7 @@ FRAMINGS = ("all", "rig")
 AA_MODES = ("OFF", "FXAA", "5", "8", "11", "16", "32")
 #: Linear RGBA per rig part (Workbench object colours; alpha < 1 is drawn semi-transparent).
 COLORS: dict[str, tuple[float, float, float, float]] = {
-    "tongue": (0.80, 0.22, 0.26, 1.0), "mandible": (0.86, 0.83, 0.74, 0.6),
+    "tongue": (0.80, 0.22, 0.26, 1.0), "mandible": (0.86, 0.83, 0.74, 0.45),
     "maxilla": (0.86, 0.83, 0.74, 0.35), "background": (0.6, 0.6, 0.6, 1.0)}  # 0.6 linear ≈ 0.8 sRGB
 #: Marker colour per coil role ("reference": head reference coils, "": anything else).
 ROLE_COLORS: dict[str, tuple[float, float, float, float]] = {
@@ -166,6 +166,26 @@ def _sagittal(scene, lo, hi, size, margin, face) -> bpy.types.Object:
     return ob
 
 
+def _orientation_cue(scene: bpy.types.Scene, cam: bpy.types.Object, size: Sequence[int], face: str) -> None:
+    """"← front" and "↑ up" in the sagittal view's top corner on the face's side, parented to its camera."""
+    w, h = size
+    half_w = cam.data.ortho_scale / 2
+    half_h = half_w * h / w
+    height = 0.05 * 2 * half_h  # 5 % of the frame's height
+    side = -1.0 if face == "left" else 1.0
+    depth = -(cam.data.clip_start + 0.002)  # just in front of the camera: nothing hides it
+    for k, text in enumerate(("\u2190 front" if face == "left" else "front \u2192", "\u2191 up")):
+        curve = bpy.data.curves.new(f"EMA cue {k}", "FONT")
+        curve.body, curve.size = text, height
+        curve.align_x = "LEFT" if face == "left" else "RIGHT"
+        ob = bpy.data.objects.new(f"EMA orientation cue {k}", curve)
+        scene.collection.objects.link(ob)
+        ob.parent = cam
+        ob.location = (side * (half_w - 0.6 * height), half_h - (1.4 + 1.3 * k) * height, depth)
+        ob.color = (0.15, 0.15, 0.15, 1.0)
+        ob["ema_render_camera"] = "cue"
+
+
 def _oblique(scene, pts, size, margin) -> bpy.types.Object:
     d = np.array(_OBLIQUE_DIR) / np.linalg.norm(_OBLIQUE_DIR)  # from the target towards the camera
     right = np.cross(-d, [0.0, 0.0, 1.0])
@@ -223,14 +243,15 @@ def _even(size: Sequence[int]) -> tuple[int, int]:
 def setup_render(scene: bpy.types.Scene, rig: Rig, *, view: str = "sagittal",
                  resolution: Sequence[int] = (640, 360), fps: float | None = None, render_aa: str = "FXAA",
                  margin: float = 0.08, face: str = "left", frame: str = "all", composite: bool | None = None,
-                 colors: Mapping[str, Sequence[float]] | None = None) -> RenderSetup:
+                 colors: Mapping[str, Sequence[float]] | None = None, cue: bool = True) -> RenderSetup:
     """Cameras, Workbench look and frame range for rendering ``rig`` (changes the rig's display colours).
 
     ``resolution`` is per view ("both" is twice as wide).  ``frame``: "all" coils
     and meshes in view, or "rig" (head reference coils may fall outside).  ``fps`` must equal the
     scene's (the keys were placed at that rate: build at the render rate, as
     :func:`render_recording` does).  ``composite`` (default: only for "both")
-    renders through a separate output scene, which captions need.
+    renders through a separate output scene, which captions need.  ``cue``: "← front" and
+    "↑ up" in the corner of the sagittal view (alone, not beside the oblique one).
     """
     if view not in VIEWS:
         raise ValueError(f"view {view!r}: expected one of {', '.join(VIEWS)}")
@@ -254,6 +275,8 @@ def setup_render(scene: bpy.types.Scene, rig: Rig, *, view: str = "sagittal",
     cams = {}
     if view in ("sagittal", "both"):
         cams["sagittal"] = _sagittal(scene, lo, hi, (w, h), margin, face)
+        if cue and view == "sagittal":  # (beside the oblique view, its camera would see the text)
+            _orientation_cue(scene, cams["sagittal"], (w, h), face)
     if view in ("oblique", "both"):
         cams["oblique"] = _oblique(scene, pts, (w, h), margin)
     scene.camera = next(iter(cams.values()))

@@ -195,7 +195,7 @@ def test_demo_writes_blend_bvh_and_wav(bpy, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "rig:" in printed and "demo done" in printed
     names = {p.name for p in tmp_path.iterdir()}  # later steps (evaluate, render, export) add their own files
-    assert {"demo.blend", "synthetic.bvh", "synthetic.wav", "evaluation.json", "demo.glb"} <= names
+    assert {"demo.blend", "synthetic.bvh", "synthetic.wav", "evaluation.json", "demo.glb", "demo.html"} <= names
 
     rec = read_bvh(tmp_path / "synthetic.bvh")
     assert rec.n_coils == 10 and rec.n_frames == 300

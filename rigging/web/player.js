@@ -96,7 +96,7 @@ export function start(data) {
       const n = (o.name + " " + (o.parent ? o.parent.name : "")).toLowerCase();
       const m = (o.material = o.material.clone());  // parts share the exporter's default material
       if (n.includes("maxilla")) { m.transparent = true; m.opacity = 0.35; m.depthWrite = false; m.color.set(0xe8e0c8); }
-      else if (n.includes("mandible")) { m.transparent = true; m.opacity = 0.6; m.depthWrite = false; m.color.set(0xe8e0c8); }
+      else if (n.includes("mandible")) { m.transparent = true; m.opacity = 0.45; m.depthWrite = false; m.color.set(0xe8e0c8); }
       else if (n.includes("tongue")) { m.color.set(0xc83a42); }
       else if (n.includes("coil")) { m.color.set(0x2060ff); m.depthTest = false; o.renderOrder = 10; }
       if (/tongue|mandible|maxilla/.test(n)) box.expandByObject(o);
