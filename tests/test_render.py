@@ -289,14 +289,15 @@ def test_outputs_mirror_inputs_and_refuse_clashes(tmp_path):
 def test_child_command_carries_every_option():
     flags = ["in.ema", "--out-dir", "v", "--jobs", "2", "--view", "both", "--fps", "30", "--resolution", "320x180",
              "--tongue-axes", "0,1,0,-1,0,0,0,0,1", "--hinge", "0,80,-20", "--no-markers", "--caption",
-             "--audio-offset", "-0.25", "--frame", "rig", "--roles", "T1=T2,T2=T1,T3=T3", "--tongue-units", "2.5"]
+             "--audio-offset", "-0.25", "--frame", "rig", "--roles", "T1=T2,T2=T1,T3=T3", "--tongue-units", "2.5",
+             "--strip", "waveform,T1.z", "--strip-height", "40"]
     parent = _args(*flags)
     command = child_command(parent.func.keywords["parser"], parent, Path("in.ema"), Path("v/in.mp4"))
     assert command[:2] == [sys.executable, str(Path(batch.__file__).resolve())] and command[2] == "render"
     child = _args(*command[3:])
     assert (child.output, child.force, child.quiet, child.out_dir, child.jobs) == ("v/in.mp4", True, True, None, 1)
     for key in ("view", "fps", "resolution", "tongue_axes", "hinge", "markers", "caption", "audio_offset",
-                "frame", "roles", "tongue_units"):
+                "frame", "roles", "tongue_units", "strip", "strip_height"):
         assert getattr(child, key) == getattr(parent, key), key
     blender = child_command(parent.func.keywords["parser"], parent, Path("in.ema"), Path("o.mp4"), "/opt/blender")
     assert blender[:5] == ["/opt/blender", "-b", "--factory-startup", "--python", command[1]]
@@ -353,6 +354,24 @@ def test_batch_script_renders_like_blender(corpus, tmp_path):
                           capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert mp4_tracks(out)["vide"] == pytest.approx(0.4, abs=1e-3)
+
+
+def test_cli_strip_grows_the_video_and_bad_rows_fail_first(bpy, corpus, tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "strip.mp4"
+    assert cli.main(["render", str(corpus / "utt0.ema"), "-o", str(out), "--strip", "T1.z,jaw", "--strip-height",
+                     "40", *TINY]) == 0
+    assert mp4_tracks(out)["vide"] == pytest.approx(0.4, abs=1 / FPS)
+    data = out.read_bytes()
+    tkhd = data.index(b"tkhd")  # track header: width, height as 16.16 fixed point at its end
+    version = data[tkhd + 4]
+    end = tkhd + 4 + (96 if version == 1 else 84)
+    width, height = struct.unpack(">II", data[end - 8:end])
+    assert (width >> 16, height >> 16) == (96, 54 + 40)
+    bad = tmp_path / "bad.mp4"
+    assert cli.main(["render", str(corpus / "utt0.ema"), "-o", str(bad), "--strip", "waveform,T9.z", *TINY]) == 1
+    err = capsys.readouterr().err
+    assert "T9" in err and err.count("\n") == 1 and not bad.exists()
 
 
 def test_cli_single_input_error_is_one_line(bpy, tmp_path, capsys):
