@@ -27,7 +27,7 @@ from ..ema_bvh.recording import Recording
 __all__ = ["AUDIO_ROWS", "StripImage", "draw_strip", "parse_strip"]
 
 AUDIO_ROWS = ("waveform", "spectrogram")
-_LEFT_PX = 78  # room for the row names
+_LEFT_PX = 92  # room for the row names and ranges
 _RIGHT_PX = 8
 
 
@@ -150,16 +150,17 @@ def draw_strip(rec: Recording, rows: Sequence[str], path: str | os.PathLike, siz
             ax.plot(t, vals[:, j], color=palette[j % len(palette)], linewidth=1.0,
                     label=names[j] if len(names) > 1 else None)
         finite = vals[np.isfinite(vals)]
+        span = ""
         if finite.size:
             lo, hi = float(finite.min()), float(finite.max())
             pad = max(0.08 * (hi - lo), 0.5)
             ax.set_ylim(lo - pad, hi + pad)
-            ax.set_yticks([round(lo, 0), round(hi, 0)])
+            span = f"\n{lo:.0f}…{hi:.0f}"
+        ax.set_yticks([])
         if len(names) > 1:
             ax.legend(loc="upper right", fontsize=font * 0.75, frameon=False, ncol=len(names), borderpad=0,
-                      handlelength=1.0)
-        ax.set_ylabel(f"{sig.name}\n({sig.unit})", rotation=0, ha="right", va="center", fontsize=font,
-                      labelpad=12)
+                      handlelength=1.0, bbox_to_anchor=(1.0, 1.15))
+        ax.set_ylabel(f"{sig.name} ({sig.unit}){span}", rotation=0, ha="right", va="center", fontsize=font * 0.9)
         k += 1
     if len(labels):
         ax = axes[k]
