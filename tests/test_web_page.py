@@ -129,3 +129,25 @@ def test_linked_moments_open_paused_and_show_the_tongue_moving(browsed):
     moved = np.logical_xor(*masks).sum() / masks[0].sum()
     print(f"\ntongue pixels changed between 0.5 s and 1.5 s: {moved:.1%}")
     assert moved > 0.05
+
+
+def test_cli_export_writes_the_page_with_the_sound_beside_the_recording(tmp_path, capsys):
+    pytest.importorskip("bpy")
+    import base64
+
+    from ema_rig.ema_bvh import write_est
+    from ema_rig.rigging import cli
+
+    rec, truth = synthetic_speaker(duration_s=0.6)
+    src = tmp_path / "utt.ema"
+    write_est(rec, src)
+    write_wav(tmp_path / "utt.wav", synthetic_audio(truth, 8000), 8000)
+    (tmp_path / "utt.lab").write_text("0.0 0.3 ta\n0.3 0.6 ka\n")
+    out = tmp_path / "utt.html"
+    assert cli.main(["export", str(src), "-o", str(out), "--frame-step", "2", "--no-collision"]) == 0
+    text = out.read_text(encoding="utf-8")
+    data = json.loads(re.search(r"EmaPlayer\.start\((.*)\);</script>", text).group(1).replace("<\\/", "</"))
+    assert base64.b64decode(data["glb"])[:4] == b"glTF" and base64.b64decode(data["audio"])[:4] == b"RIFF"
+    assert [lab[2] for lab in data["labels"]] == ["ta", "ka"]
+    assert cli.main(["export", str(src), "-o", str(tmp_path / "utt.htm2")]) == 1
+    assert "ema-rig: error:" in capsys.readouterr().err
