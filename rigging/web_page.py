@@ -41,6 +41,9 @@ canvas {{ width: 100%; aspect-ratio: 16 / 9; display: block; background: #d8d8d8
 #scrub {{ flex: 1; min-width: 200px; }}
 #label {{ font-size: 20px; min-height: 28px; text-align: center; }}
 small {{ color: #666; }}
+#tier {{ position: relative; height: 22px; background: #fff; border: 1px solid #ccc; margin: 4px 0; }}
+#tier span {{ position: absolute; top: 0; bottom: 0; border-left: 1px solid #999; overflow: hidden;
+  font-size: 12px; line-height: 22px; text-align: center; cursor: pointer; white-space: nowrap; }}
 </style></head>
 <body><main>
 <h1 style="font-size:18px">{title}</h1>
@@ -54,6 +57,7 @@ small {{ color: #666; }}
 <option value="0.75">0.75×</option><option value="1" selected>1×</option></select></label>
 <button id="sagittal">sagittal</button><button id="oblique">oblique</button>
 </div>
+<div id="tier" title="labels"></div>
 <small>Face to the left in the sagittal view. Link to a moment: add <code>#t=1.25</code> to the address.
 Made with ema-rig; viewer: three.js (MIT).</small>
 <audio id="audio" preload="auto"></audio>

@@ -123,7 +123,7 @@ def test_linked_moments_open_paused_and_show_the_tongue_moving(browsed):
     assert [s["t"] for s in shots] == [0.5, 1.5]
     for s in shots:  # page.html#t=1.25 opens paused at that time, its label shown
         assert s["anim"] == pytest.approx(s["t"]) and s["text"] == f"{s['t']:.2f} s" and s["playing"] == "play"
-    assert [s["label"] for s in shots] == ["ta", "ka"]
+    assert [s["label"] for s in shots] == ["ta", "ka"] and browsed["tier"] == ["ta", "ka"]
     masks = [_tongue_mask(s["file"]) for s in shots]
     assert all(m.sum() > 1000 for m in masks), "no tongue in the picture"
     moved = np.logical_xor(*masks).sum() / masks[0].sum()

@@ -33,6 +33,7 @@ try {
     result.shots.push({ t, file, ...shown });
   }
   result.duration = await page.evaluate(() => window.emaPlayer.duration);
+  result.tier = await page.evaluate(() => [...document.querySelectorAll("#tier span")].map((s) => s.textContent));
   result.fps = await page.evaluate(() => window.emaPlayer.fps);
   Object.assign(result, await page.evaluate(async () => {
     const p = window.emaPlayer, audio = document.getElementById("audio");

@@ -109,6 +109,15 @@ export function start(data) {
     action = mixer.clipAction(clip); action.play(); action.paused = false;
     duration = data.duration || clip.duration;
     $("scrub").max = String(duration); $("scrub").step = String(1 / fps);
+    for (const [a, b, text] of data.labels || []) {  // the label tier under the scrubber; a click seeks
+      if (b <= 0 || a >= duration) continue;
+      const seg = document.createElement("span");
+      seg.textContent = text; seg.title = `${text} ${a.toFixed(2)}-${b.toFixed(2)} s`;
+      seg.style.left = `${(100 * Math.max(a, 0)) / duration}%`;
+      seg.style.width = `${(100 * (Math.min(b, duration) - Math.max(a, 0))) / duration}%`;
+      seg.onclick = () => { pause(); if (data.audio) audio.currentTime = Math.max(0, a - off); show(Math.max(a, 0)); };
+      $("tier").appendChild(seg);
+    }
     setView("sagittal");
     show(0);
     fromHash();
