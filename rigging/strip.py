@@ -123,7 +123,7 @@ def draw_strip(rec: Recording, rows: Sequence[str], path: str | os.PathLike, siz
         raise ValueError("nothing to draw: no sound for the audio row, no signals and no labels")
     dpi = 100.0
     fig = Figure(figsize=(w / dpi, h / dpi), dpi=dpi, facecolor="white")
-    left, right = _LEFT_PX / w, 1.0 - _RIGHT_PX / w
+    left, right = min(_LEFT_PX, 0.3 * w) / w, 1.0 - min(_RIGHT_PX, 0.05 * w) / w  # narrow strips: narrower margins
     weights = [1.3] * len(audio) + [1.0] * len(signals) + ([0.55] if len(labels) else [])
     edges = 1.0 - np.concatenate([[0.0], np.cumsum(weights)]) / sum(weights) * 0.98 - 0.01
     font = max(5.0, min(9.0, 0.28 * h / n_rows))
