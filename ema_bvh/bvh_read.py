@@ -145,16 +145,24 @@ class _Tokens:
         return (self.number(f"{what} x"), self.number(f"{what} y"), self.number(f"{what} z"))
 
 
-def _find_motion(data: bytes) -> int | None:
-    """Offset of the first token MOTION (any case), or None."""
-    upper = data.upper()
-    at = upper.find(b"MOTION")
-    while at >= 0:
-        end = at + 6
-        if (at == 0 or data[at - 1] in _SPACE) and (end == len(data) or data[end] in _SPACE):
-            return at
-        at = upper.find(b"MOTION", at + 1)
+def _find_motion(data: bytes, chunk: int = 1 << 20) -> int | None:
+    """Offset of the first token MOTION (any case), or None; looks at 1 MB at a time (it is near the start)."""
+    for lo in range(0, len(data), chunk):
+        upper = data[lo:lo + chunk + 5].upper()  # 5 bytes of overlap: a word cut at the chunk's end
+        at = upper.find(b"MOTION")
+        while at >= 0:
+            start, end = lo + at, lo + at + 6
+            if (start == 0 or data[start - 1] in _SPACE) and (end == len(data) or data[end] in _SPACE):
+                return start
+            at = upper.find(b"MOTION", at + 1)
     return None
+
+
+def _index(idx: list[int]) -> slice | list[int]:
+    """``idx`` (increasing) as a slice when it is a run of consecutive integers (cheaper than fancy indexing)."""
+    if idx and idx[-1] - idx[0] == len(idx) - 1:
+        return slice(idx[0], idx[-1] + 1)
+    return idx
 
 
 def _show(tok: bytes) -> str:
@@ -422,10 +430,11 @@ def _local_positions(nodes: list[_Node], values: np.ndarray) -> np.ndarray:
             group[1].append(i)
             group[2].append(node.first_col)
     for spec, idx, first in groups.values():
-        local[:, idx] = 0.0
+        where = _index(idx)
+        local[:, where] = 0.0
         first_col = np.array(first)
         for ax, k in spec.positions:
-            local[:, idx, ax] = values[:, first_col + k]
+            local[:, where, ax] = values[:, first_col + k]
     return local
 
 
@@ -454,14 +463,32 @@ def _world_positions(nodes: list[_Node], local: np.ndarray, rots: dict[int, np.n
         if node.parent is not None:
             levels.setdefault(node.depth, []).append(i)
     for depth in sorted(levels):
-        plain = [i for i in levels[depth] if nodes[i].parent not in rots]
-        if plain:
-            local[:, plain] += local[:, [nodes[i].parent for i in plain]]
+        plain = [i for i in levels[depth] if nodes[i].parent not in rots and not _at_origin(nodes, nodes[i].parent)]
+        parents = [nodes[i].parent for i in plain]
+        if plain and parents.count(parents[0]) == len(parents):  # siblings: one parent
+            local[:, _index(plain)] += local[:, parents[0], None]
+        elif plain:
+            local[:, _index(plain)] += local[:, parents]
         for i in levels[depth]:
             p = nodes[i].parent
             if p in rots:
                 local[:, i] = local[:, p] + np.einsum("fij,fj->fi", rots[p], local[:, i])
     return local
+
+
+def _to_file_axes(v: np.ndarray, axis_map: np.ndarray, scale: float) -> np.ndarray:
+    """``v @ axis_map.T * scale`` for vectors ``v`` (..., 3) and a signed permutation ``axis_map``, as a new array."""
+    out = np.empty(v.shape)
+    for i in range(3):
+        j = int(np.flatnonzero(axis_map[i])[0])
+        np.multiply(v[..., j], axis_map[i, j] * scale, out=out[..., i])
+    return out
+
+
+def _at_origin(nodes: list[_Node], i: int) -> bool:
+    """Whether node ``i`` is a channel-less ROOT at the origin (its children need no offsetting)."""
+    node = nodes[i]
+    return node.parent is None and node.spec is None and node.offset == (0.0, 0.0, 0.0)
 
 
 def _coil_axes(nodes: list[_Node], coils: list[int], values: np.ndarray, rots: dict[int, np.ndarray],
@@ -495,7 +522,7 @@ def _coil_axes(nodes: list[_Node], coils: list[int], values: np.ndarray, rots: d
     for spec, group in by_spec.values():
         js, idx = [j for j, _ in group], [i for _, i in group]
         columns = np.array([nodes[i].first_col for i in idx])[:, None] + np.array(spec.rotations)
-        out[:, js] = apply_euler(spec.order, values[:, columns], rest[idx])  # angles (F, k, 3)
+        out[:, _index(js)] = apply_euler(spec.order, values[:, columns], rest[idx])  # angles (F, k, 3)
     if plain:
         out[:, [j for j, _ in plain]] = rest[[i for _, i in plain]]
     norms = None
@@ -542,14 +569,13 @@ def read_bvh(
     if not coils:
         raise EmaFormatError(path, "the hierarchy holds no node that could be a coil", line=1)
     axis_map = BVH_TO_CANONICAL if up == "y" else np.eye(3)
-    coil_world = world if len(coils) == len(nodes) else world[:, coils]
-    positions = coil_world @ (axis_map.T * float(scale))
-    del world, coil_world
+    positions = _to_file_axes(world[:, _index(coils)], axis_map, float(scale))
+    del world
     has_rot = any(n.rotates for n in nodes)
     orientations = normal_norms = None
     if has_rot and rotation != "none":
         axes, normal_norms = _coil_axes(nodes, coils, values, rots, rotation)
-        orientations = axes @ axis_map.T
+        orientations = _to_file_axes(axes, axis_map, 1.0)
     names = unique_names([nodes[i].name for i in coils])
     roots = [n for n in nodes if n.parent is None]
     if all(not n.children for n in roots):

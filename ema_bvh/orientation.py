@@ -49,17 +49,6 @@ def pole_channels(pole: int) -> tuple[str, int]:
     return _AXES[pole] + _AXES[q] + _AXES[a], a
 
 
-def _rotate(v: np.ndarray, axis: int, angle_rad: np.ndarray) -> np.ndarray:
-    """Rotate vectors ``v`` (..., 3) about BVH axis 0/1/2 by ``angle_rad`` (...,), right-handed."""
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    i, j = (axis + 1) % 3, (axis + 2) % 3
-    out = np.empty(np.broadcast_shapes(v.shape, (*np.shape(angle_rad), 3)))
-    out[..., axis] = v[..., axis]
-    out[..., i] = c * v[..., i] - s * v[..., j]
-    out[..., j] = s * v[..., i] + c * v[..., j]
-    return out
-
-
 def _order_indices(order: str) -> list[int]:
     idx = [_AXES.index(ch) for ch in order.upper()]
     if len(idx) != 3 or len(set(idx)) != 3:
@@ -68,12 +57,22 @@ def _order_indices(order: str) -> list[int]:
 
 
 def apply_euler(order: str, angles_deg: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """R · v with R = R_A · R_B · R_C for channel order ``order`` = "ABC" (angles in degrees, (..., 3))."""
+    """R · v with R = R_A · R_B · R_C for channel order ``order`` = "ABC" (angles in degrees, (..., 3)).
+
+    Each elementary rotation about BVH axis a (right-handed) turns the other two
+    components; they are kept as separate contiguous arrays until the end,
+    which is several times faster than working on (..., 3) views.
+    """
     ang = np.radians(np.asarray(angles_deg, dtype=np.float64))
-    out = np.asarray(v, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    shape = np.broadcast_shapes(v.shape[:-1], ang.shape[:-1])
+    comps = [np.broadcast_to(v[..., a], shape) for a in range(3)]
     for k, axis in reversed(list(enumerate(_order_indices(order)))):
-        out = _rotate(out, axis, ang[..., k])
-    return out
+        angle = ang[..., k]
+        c, s = np.cos(angle), np.sin(angle)
+        i, j = (axis + 1) % 3, (axis + 2) % 3
+        comps[i], comps[j] = c * comps[i] - s * comps[j], s * comps[i] + c * comps[j]
+    return np.stack(np.broadcast_arrays(*comps), axis=-1)
 
 
 def euler_matrices(order: str, angles_deg: np.ndarray) -> np.ndarray:
