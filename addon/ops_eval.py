@@ -12,7 +12,7 @@ from pathlib import Path
 import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from .props import active_recording
+from .props import active_recording, poll_recording
 
 #: What a failed evaluation, export or label import may raise.
 _ERRORS = (ValueError, OSError, RuntimeError, KeyError)
@@ -182,10 +182,7 @@ class EMA_OT_add_labels(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        if active_recording(context.scene) is None:
-            cls.poll_message_set("Import an EMA recording first")
-            return False
-        return True
+        return poll_recording(cls, context)
 
     def invoke(self, context: bpy.types.Context, _event: bpy.types.Event) -> set[str]:
         from ..rigging.blender_labels import label_file_for

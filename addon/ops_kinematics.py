@@ -11,8 +11,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 
 from .ops_eval import _message
-from .ops_rig import _no_recording
-from .props import active_recording
+from .props import active_recording, poll_recording
 
 #: What a failed measurement may raise (EmaFormatError is a ValueError).
 _ERRORS = (ValueError, OSError, RuntimeError, KeyError, ImportError)
@@ -35,7 +34,7 @@ class EMA_OT_add_signals(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return not _no_recording(cls, context)
+        return poll_recording(cls, context)
 
     def invoke(self, context: bpy.types.Context, _event: bpy.types.Event) -> set[str]:
         return context.window_manager.invoke_props_dialog(self)
@@ -81,7 +80,7 @@ class EMA_OT_add_landmarks(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return not _no_recording(cls, context)
+        return poll_recording(cls, context)
 
     def invoke(self, context: bpy.types.Context, _event: bpy.types.Event) -> set[str]:
         return context.window_manager.invoke_props_dialog(self)

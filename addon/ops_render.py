@@ -12,7 +12,7 @@ from pathlib import Path
 
 import bpy
 
-from .props import active_recording
+from .props import active_recording, poll_recording
 from .props_render import EMA_PG_render
 
 __all__ = ["CLASSES", "EMA_OT_render_video", "output_path"]
@@ -43,10 +43,7 @@ class EMA_OT_render_video(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        if active_recording(context.scene) is None:
-            cls.poll_message_set("Import an EMA recording first")
-            return False
-        return True
+        return poll_recording(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         from ..rigging.render_scene import render_open_recording

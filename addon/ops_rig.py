@@ -10,19 +10,12 @@ import bpy
 from bpy.props import EnumProperty
 
 from ..rigging.roles import ROLE_PRESETS
-from .props import active_recording
+from .props import active_recording, poll_recording
 from .props_rig import PRESET_ITEMS, recording_coils, set_roles
 from .rig_spec import detect_roles, mesh_arrays_from_props, remember_roles, spec_from_props
 
 #: What a failed build may raise: bad input files, bad settings, Blender refusing something.
 _BUILD_ERRORS = (ValueError, OSError, RuntimeError, KeyError)
-
-
-def _no_recording(cls: type[bpy.types.Operator], context: bpy.types.Context) -> bool:
-    if active_recording(context.scene) is None:
-        cls.poll_message_set("Import an EMA recording first")
-        return True
-    return False
 
 
 class EMA_OT_build_rig(bpy.types.Operator):
@@ -34,7 +27,7 @@ class EMA_OT_build_rig(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return not _no_recording(cls, context)
+        return poll_recording(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         from ..rigging.blender_rig import build_rig
@@ -69,7 +62,7 @@ class EMA_OT_apply_role_preset(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return not _no_recording(cls, context)
+        return poll_recording(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         recording = active_recording(context.scene)

@@ -82,3 +82,11 @@ def active_recording(scene: bpy.types.Scene) -> bpy.types.Collection | None:
 
     found = recording_collections(scene)
     return found[0] if found else None
+
+
+def poll_recording(cls: type[bpy.types.Operator], context: bpy.types.Context) -> bool:
+    """An operator's poll: True with a recording in the scene, else False with "Import an EMA recording first"."""
+    if active_recording(context.scene) is None:
+        cls.poll_message_set("Import an EMA recording first")
+        return False
+    return True
