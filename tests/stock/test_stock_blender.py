@@ -163,6 +163,16 @@ def test_import_build_evaluate_render_export(scene, shared_data, tmp_path, name,
     assert bpy.ops.ema.evaluate_rig(filepath=str(evaluation), plot=True, samples=60) == {"FINISHED"}
     assert evaluation.stat().st_size > 0 and evaluation.with_suffix(".png").stat().st_size > 0
 
+    if name.startswith("mocha"):  # the panel's Leave Out: the blade coil predicted from the rest
+        left = tmp_path / "leave_out.json"
+        assert bpy.ops.ema.evaluate_rig(filepath=str(left), plot=False, samples=60,
+                                        leave_out="tongue_blade") == {"FINISHED"}
+        import json
+
+        report = json.loads(left.read_text())["leave_out"]
+        assert report["role"] == "tongue_blade" and report["rig"]["mean_mm"] > 0
+        assert {"interpolation", "interpolation_median", "mean_position"} <= set(report)
+
     glb = tmp_path / "rig.glb"
     assert bpy.ops.ema.export_gltf(filepath=str(glb), frame_step=10) == {"FINISHED"}
     assert glb.read_bytes()[:4] == b"glTF"
