@@ -12,14 +12,11 @@ from pathlib import Path
 import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from .props import active_recording, poll_recording
+from .props import active_recording, poll_recording, report_failure
 
 #: What a failed evaluation, export or label import may raise.
 _ERRORS = (ValueError, OSError, RuntimeError, KeyError)
 
-
-def _message(exc: BaseException) -> str:
-    return " | ".join(str(exc).splitlines()) or type(exc).__name__
 
 
 def _rig_collection(context: bpy.types.Context) -> bpy.types.Collection | None:
@@ -118,8 +115,7 @@ class EMA_OT_evaluate_rig(_SaveFile, bpy.types.Operator):
             result, _ = save_evaluation(active_recording(context.scene), path, plot, frames=self.samples,
                                         leave_out=left, meshes=meshes)
         except _ERRORS as exc:
-            self.report({"ERROR"}, _message(exc))
-            return {"CANCELLED"}
+            return report_failure(self, exc)
         mean_r, offset = result["mean_r"], result["mean_offset_mm"]
         r_text = "n/a" if mean_r is None else f"{mean_r:.3f}"
         off_text = "n/a" if offset is None else f"{offset:.2f} mm"
@@ -159,8 +155,7 @@ class EMA_OT_export_gltf(_SaveFile, bpy.types.Operator):
             out = export_gltf(recording, path, frame_step=self.frame_step, markers=self.coil_markers)
             notes = export_notes(recording)
         except _ERRORS as exc:
-            self.report({"ERROR"}, _message(exc))
-            return {"CANCELLED"}
+            return report_failure(self, exc)
         self.report({"INFO"}, f"Exported {out.name} ({out.stat().st_size / 1e6:.2f} MB)")
         if notes:
             self.report({"WARNING"}, "; ".join(notes))
@@ -204,8 +199,7 @@ class EMA_OT_add_labels(bpy.types.Operator):
                                                bpy.path.abspath(self.filepath), offset_s=self.offset_s,
                                                replace=self.replace)
         except (EmaFormatError, *_ERRORS) as exc:
-            self.report({"ERROR"}, _message(exc))
-            return {"CANCELLED"}
+            return report_failure(self, exc)
         self.report({"INFO"}, f"Added {len(markers)} label markers from {Path(self.filepath).name}")
         return {"FINISHED"}
 

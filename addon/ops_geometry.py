@@ -16,7 +16,7 @@ from mathutils import Matrix
 
 from ..rigging.blender_coils import recording_info
 from ..rigging.blender_parts import mesh_triangles
-from .props import active_recording
+from .props import active_recording, report_failure
 from .rig_spec import REGISTERED_PROP
 
 __all__ = ["CLASSES", "RMS_PROP", "incisal_point", "recording_palate"]
@@ -28,10 +28,6 @@ _ERRORS = (ValueError, RuntimeError, KeyError, ImportError, OSError)
 #: Points of the palate contour, evenly spaced by arc length (so the fit weighs the palate evenly).
 CONTOUR_POINTS = 64
 
-
-def _fail(op: bpy.types.Operator, exc: BaseException) -> set[str]:
-    op.report({"ERROR"}, " | ".join(str(exc).splitlines()) or type(exc).__name__)
-    return {"CANCELLED"}
 
 
 def incisal_point(vertices: np.ndarray, midline_x: float, band_mm: float = 3.0, front_mm: float = 5.0) -> np.ndarray:
@@ -123,7 +119,7 @@ class EMA_OT_register_maxilla(bpy.types.Operator):
             reg = register_maxilla_to_palate_contour((v, f), contour, planar=self.planar, landmarks=landmarks,
                                                      midline_x=mid)
         except _ERRORS as exc:
-            return _fail(self, exc)
+            return report_failure(self, exc)
         if not np.all(np.isfinite(reg.matrix)):
             self.report({"ERROR"}, "registration did not converge (non-finite matrix)")
             return {"CANCELLED"}
@@ -187,7 +183,7 @@ class EMA_OT_prepare_mesh(bpy.types.Operator):
             prepared = prepare_mesh_in_blender(mm, faces, int(self.target_vertices), scene=context.scene)
             back = np.linalg.inv(world)
         except (*_ERRORS, np.linalg.LinAlgError) as exc:
-            return _fail(self, exc)
+            return report_failure(self, exc)
         verts = (prepared.vertices * scale) @ back[:3, :3].T + back[:3, 3]
         old = ob.data
         name = old.name

@@ -10,8 +10,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 
-from .ops_eval import _message
-from .props import active_recording, poll_recording
+from .props import active_recording, poll_recording, report_failure
 
 #: What a failed measurement may raise (EmaFormatError is a ValueError).
 _ERRORS = (ValueError, OSError, RuntimeError, KeyError, ImportError)
@@ -46,8 +45,7 @@ class EMA_OT_add_signals(bpy.types.Operator):
             names = add_signal_curves(active_recording(context.scene), self.signals, scene=context.scene,
                                       filter_hz=self.filter_hz or None)
         except _ERRORS as exc:
-            self.report({"ERROR"}, _message(exc))
-            return {"CANCELLED"}
+            return report_failure(self, exc)
         self.report({"INFO"}, f"Keyed {len(names)} signal curves: {', '.join(names)}")
         return {"FINISHED"}
 
@@ -108,8 +106,7 @@ class EMA_OT_add_landmarks(bpy.types.Operator):
                 tier=self.tier or None, label_match=self.label_match or None, pad_s=self.pad_s,
                 filter_hz=self.filter_hz or None, replace=self.replace)
         except _ERRORS as exc:
-            self.report({"ERROR"}, _message(exc))
-            return {"CANCELLED"}
+            return report_failure(self, exc)
         found = sum(g.found for g in gestures)
         self.report({"INFO"}, f"{found} of {len(gestures)} gestures of {self.signal} marked on the timeline")
         return {"FINISHED"}

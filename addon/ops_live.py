@@ -11,7 +11,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import EnumProperty, FloatProperty, PointerProperty, StringProperty
 
-from .props import active_recording
+from .props import active_recording, report_failure
 from .props_rig import PRESET_ITEMS
 
 #: What a failed start or stop may raise (LiveError is a RuntimeError).
@@ -22,9 +22,6 @@ _BIND_ITEMS = (
     ("RECORDING", "Active Recording", "Drive the active recording's coils and rig (its bind pose)"),
 )
 
-
-def _message(exc: BaseException) -> str:
-    return " | ".join(str(exc).splitlines()) or type(exc).__name__
 
 
 class EMA_PG_live(bpy.types.PropertyGroup):
@@ -94,8 +91,7 @@ class EMA_OT_live_start(bpy.types.Operator):
                                  reference=s.head_correct, occlusal=s.occlusal, timeout=s.timeout,
                                  roles=ROLE_PRESETS.get(s.role_preset))
         except (LiveError, *_ERRORS) as exc:
-            self.report({"ERROR"}, _message(exc))
-            return {"CANCELLED"}
+            return report_failure(self, exc)
         lay = session.source.layout
         self.report({"INFO"}, f"Live: {session.source.label}, {len(lay.coils)} coils at "
                               f"{session.source.sample_rate:g} Hz driving {session.collection.name}")
@@ -122,8 +118,7 @@ class EMA_OT_live_stop(bpy.types.Operator):
         try:
             done = stop_live()
         except _ERRORS as exc:
-            self.report({"ERROR"}, _message(exc))
-            return {"CANCELLED"}
+            return report_failure(self, exc)
         lat = done["latency_ms"]
         text = f"Live stopped: {done['samples']} samples, {done['shown']} shown"
         if lat is not None:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import bpy
 
-from .props import active_recording, poll_recording
+from .props import active_recording, poll_recording, report_failure
 from .props_render import EMA_PG_render
 
 __all__ = ["CLASSES", "EMA_OT_render_video", "output_path"]
@@ -70,8 +70,7 @@ class EMA_OT_render_video(bpy.types.Operator):
             finally:
                 wm.progress_end()
         except _ERRORS as exc:
-            self.report({"ERROR"}, " | ".join(str(exc).splitlines()) or type(exc).__name__)
-            return {"CANCELLED"}
+            return report_failure(self, exc)
         self.report({"INFO"}, f"Rendered {result.path.name}: {result.frames} frames at {result.fps:g} fps "
                               f"in {result.seconds:.1f} s")
         return {"FINISHED"}

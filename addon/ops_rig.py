@@ -10,7 +10,7 @@ import bpy
 from bpy.props import EnumProperty
 
 from ..rigging.roles import ROLE_PRESETS
-from .props import active_recording, poll_recording
+from .props import active_recording, poll_recording, report_failure
 from .props_rig import PRESET_ITEMS, recording_coils, set_roles
 from .rig_spec import detect_roles, mesh_arrays_from_props, remember_roles, spec_from_props
 
@@ -39,8 +39,7 @@ class EMA_OT_build_rig(bpy.types.Operator):
             spec = spec_from_props(props, recording)
             rig = build_rig(recording, spec, scene=scene, meshes=mesh_arrays_from_props(props, recording))
         except _BUILD_ERRORS as exc:
-            self.report({"ERROR"}, " | ".join(str(exc).splitlines()) or type(exc).__name__)
-            return {"CANCELLED"}
+            return report_failure(self, exc)
         remember_roles(props, spec)
         bones = len(rig.armature.data.bones) if rig.armature is not None else 0
         self.report({"INFO"}, f"Built {rig.collection.name}: {bones} bones, bound at sample {rig.bind_frame}")

@@ -90,3 +90,14 @@ def poll_recording(cls: type[bpy.types.Operator], context: bpy.types.Context) ->
         cls.poll_message_set("Import an EMA recording first")
         return False
     return True
+
+
+def error_line(exc: BaseException) -> str:
+    """An exception as the one line an operator reports (its lines joined with " | ")."""
+    return " | ".join(str(exc).splitlines()) or type(exc).__name__
+
+
+def report_failure(op: bpy.types.Operator, exc: BaseException) -> set[str]:
+    """Report ``exc`` on one line as the operator's error and return CANCELLED."""
+    op.report({"ERROR"}, error_line(exc))
+    return {"CANCELLED"}

@@ -39,8 +39,8 @@ from .rig_read import recording_from_collection
 from .spec import RigSpec
 
 __all__ = ["AA_MODES", "COLORS", "FRAMINGS", "ROLE_COLORS", "VIEWS", "RenderResult", "RenderSetup", "add_audio",
-           "add_captions", "add_data_strip", "add_label_markers", "check_video_path", "render_recording", "render_still",
-           "render_video", "scene_points", "set_fps", "setup_render"]
+           "add_captions", "add_data_strip", "add_label_markers", "check_video_path", "companion_wav", "render_recording",
+           "render_still", "render_video", "scene_points", "set_fps", "setup_render"]
 
 VIEWS = ("sagittal", "oblique", "both")
 FRAMINGS = ("all", "rig")
@@ -482,6 +482,18 @@ def render_video(setup: RenderSetup, out_path: str | os.PathLike, *, stereo: boo
     return RenderResult(out, total, time.perf_counter() - start, total / rate, rate)
 
 
+def companion_wav(path: str | os.PathLike, *, required: bool = False) -> Path | None:
+    """The .wav next to a recording file (by name), or None.
+
+    A Blender built without sound (some ``bpy`` modules) gets None unless ``required``.
+    """
+    from ..ema_bvh.labels import find_companion
+
+    if not (bpy.app.build_options.audaspace or required):
+        return None
+    return find_companion(path, (".wav",))
+
+
 def render_recording(source: str | os.PathLike | Recording, out_path: str | os.PathLike,
                      spec: RigSpec | None = None, *, audio: str | os.PathLike | bool | None = None,
                      audio_offset_s: float = 0.0, labels: str | os.PathLike | Sequence[Any] | bool | None = None,
@@ -514,9 +526,8 @@ def render_recording(source: str | os.PathLike | Recording, out_path: str | os.P
         rec = read_recording(path, layout=layout, units=units)
         rec.meta.setdefault("path", str(path))
     stem = name or (path.stem if path is not None else str(rec.meta.get("name") or "recording"))
-    if audio is None or audio is True:  # found next to the file; a Blender built without sound skips it
-        found = bpy.app.build_options.audaspace or audio is True
-        audio = find_companion(path, (".wav",)) if path is not None and found else None
+    if audio is None or audio is True:
+        audio = companion_wav(path, required=audio is True) if path is not None else None
     if labels is None or labels is True:
         labels = find_companion(path, LABEL_SUFFIXES) if path is not None else None
     wav = Path(audio) if audio not in (None, False) else None

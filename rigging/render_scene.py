@@ -13,18 +13,17 @@ from __future__ import annotations
 import dataclasses
 import os
 from collections.abc import Callable, Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import bpy
 
 from ..ema_bvh.labels import LABEL_SUFFIXES, find_companion
 from .blender_coils import recording_info
-from .render import RenderResult, check_video_path, render_recording
+from .render import RenderResult, check_video_path, companion_wav, render_recording
 from .rig_read import recording_from_collection
 from .spec import RigSpec
 
-__all__ = ["companion_audio", "render_open_recording"]
+__all__ = ["render_open_recording"]
 
 #: The bpy.data collections a render adds to (everything here made during the render is removed after it).
 _POOLS = ("scenes", "objects", "meshes", "curves", "armatures", "actions", "collections", "materials",
@@ -39,12 +38,6 @@ def _remove_new(before: Mapping[str, set[int]]) -> None:
     new = [block for pool in _POOLS for block in getattr(bpy.data, pool) if block.as_pointer() not in before[pool]]
     if new:
         bpy.data.batch_remove(new)
-
-
-def companion_audio(recording: bpy.types.Collection) -> Path | None:
-    """The .wav next to the recording's source file (by name, as ``ema-rig render`` finds it), or None."""
-    src = str(recording_info(recording).get("file", ""))
-    return find_companion(src, (".wav",)) if src else None
 
 
 def render_open_recording(recording: bpy.types.Collection, out_path: str | os.PathLike, *,
@@ -67,8 +60,8 @@ def render_open_recording(recording: bpy.types.Collection, out_path: str | os.Pa
     rec, _ = recording_from_collection(recording)
     info = recording_info(recording)
     src = str(info.get("file", ""))
-    if audio is None:  # found next to the recording; a Blender built without sound (some bpy modules) skips it
-        audio = (companion_audio(recording) or False) if bpy.app.build_options.audaspace else False
+    if audio is None:
+        audio = (companion_wav(src) if src else None) or False
     if labels is None:
         labels = (find_companion(src, LABEL_SUFFIXES) if src else None) or False
     # a name of its own: a recording or rig of the same name would replace the user's

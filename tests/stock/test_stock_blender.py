@@ -62,8 +62,11 @@ def _one_line_error(call, *args, **kwargs) -> str:
 
 
 def _import(path: Path, **options) -> bpy.types.Collection:
+    names = {c.name for c in bpy.data.collections}
     assert bpy.ops.ema.import_recording(filepath=str(path), **options) == {"FINISHED"}
-    return bpy.context.scene.ema_rig.recording or bpy.context.view_layer.active_layer_collection.collection
+    new = [c for c in bpy.data.collections if c.name not in names and "ema_recording" in c]
+    assert len(new) == 1, [c.name for c in new]  # exactly one recording collection was made
+    return new[0]
 
 
 # --------------------------------------------------------------------- the install
