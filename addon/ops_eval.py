@@ -20,7 +20,7 @@ _ERRORS = (ValueError, OSError, RuntimeError, KeyError)
 
 
 def _rig_collection(context: bpy.types.Context) -> bpy.types.Collection | None:
-    from ..rigging.blender_rig import rig_collections
+    from ..rigging.blender.rig import rig_collections
 
     recording = active_recording(context.scene)
     found = rig_collections(recording) if recording is not None else []
@@ -36,7 +36,7 @@ def _poll_rig(cls: type[bpy.types.Operator], context: bpy.types.Context) -> bool
 
 def _file_name(context: bpy.types.Context, suffix: str) -> str:
     """``<recording>_<suffix>``, the default file name."""
-    from ..rigging.blender_coils import recording_info
+    from ..rigging.blender.coils import recording_info
 
     name = str(recording_info(active_recording(context.scene)).get("name", "rig"))
     return f"{bpy.path.clean_name(name)}_{suffix}"
@@ -95,7 +95,7 @@ class EMA_OT_evaluate_rig(_SaveFile, bpy.types.Operator):
         return _poll_rig(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.blender_eval import save_evaluation
+        from ..rigging.blender.evaluate import save_evaluation
 
         try:
             path = self.target(context)
@@ -147,7 +147,7 @@ class EMA_OT_export_gltf(_SaveFile, bpy.types.Operator):
         return _poll_rig(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.export import export_gltf, export_notes
+        from ..rigging.blender.export import export_gltf, export_notes
 
         try:
             path = self.target(context)
@@ -180,7 +180,7 @@ class EMA_OT_add_labels(bpy.types.Operator):
         return poll_recording(cls, context)
 
     def invoke(self, context: bpy.types.Context, _event: bpy.types.Event) -> set[str]:
-        from ..rigging.blender_labels import label_file_for
+        from ..rigging.blender.labels import label_file_for
 
         if not self.filepath:
             found = label_file_for(active_recording(context.scene))
@@ -190,7 +190,7 @@ class EMA_OT_add_labels(bpy.types.Operator):
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         from ..ema_bvh.errors import EmaFormatError
-        from ..rigging.blender_labels import add_labels_for_recording
+        from ..rigging.blender.labels import add_labels_for_recording
 
         try:
             if not self.filepath:

@@ -1,7 +1,7 @@
 """Geometry operators (thin glue): fit a maxilla mesh onto the EMA palate contour; clean and decimate a mesh.
 
-Both gather their inputs, call one library function (:func:`~..rigging.registration.register_maxilla_to_palate_contour`,
-:func:`~..rigging.blender_mesh_prep.prepare_mesh_in_blender`: Blender's Decimate, no pymeshlab) and report; on failure they report
+Both gather their inputs, call one library function (:func:`~..rigging.mesh.registration.register_maxilla_to_palate_contour`,
+:func:`~..rigging.blender.mesh_prep.prepare_mesh_in_blender`: Blender's Decimate, no pymeshlab) and report; on failure they report
 the error and return CANCELLED with the scene untouched (nothing is written
 before the library call has returned).  World space is the recording's frame
 times ``scale_m_per_mm`` (Blender metres by default).
@@ -14,8 +14,8 @@ import numpy as np
 from bpy.props import BoolProperty, IntProperty
 from mathutils import Matrix
 
-from ..rigging.blender_coils import recording_info
-from ..rigging.blender_parts import mesh_triangles
+from ..rigging.blender.coils import recording_info
+from ..rigging.blender.parts import mesh_triangles
 from .props import active_recording, report_failure
 from .rig_spec import REGISTERED_PROP
 
@@ -51,9 +51,9 @@ def recording_palate(scene: bpy.types.Scene, recording: bpy.types.Collection,
 
     Roles: the Rig panel's table, else the coils' ``ema_role`` / names.
     """
-    from ..rigging.palate import palate_contour
-    from ..rigging.rig_read import recording_from_collection
-    from ..rigging.roles import TONGUE_ROLES
+    from ..rigging.blender.rig_read import recording_from_collection
+    from ..rigging.geometry.roles import TONGUE_ROLES
+    from ..rigging.mesh.palate import palate_contour
     from .props_rig import table_roles
     from .rig_spec import detected_roles
 
@@ -98,7 +98,11 @@ class EMA_OT_register_maxilla(bpy.types.Operator):
         return True
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.registration import midsagittal_x, register_maxilla_to_palate_contour, turn_warning
+        from ..rigging.mesh.registration import (
+            midsagittal_x,
+            register_maxilla_to_palate_contour,
+            turn_warning,
+        )
         from .rig_spec import object_mesh_mm
 
         scene = context.scene
@@ -171,7 +175,7 @@ class EMA_OT_prepare_mesh(bpy.types.Operator):
         return True
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.blender_mesh_prep import prepare_mesh_in_blender
+        from ..rigging.blender.mesh_prep import prepare_mesh_in_blender
 
         ob = context.active_object
         recording = active_recording(context.scene)

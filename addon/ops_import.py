@@ -2,7 +2,7 @@
 
 Each ``execute`` gathers its properties, reads the file with one ``ema_bvh``
 reader (the recording import then runs ``ema_bvh.processing.process`` with the
-chosen options) and hands the Recording to :func:`ema_rig.rigging.blender_coils.add_recording`.
+chosen options) and hands the Recording to :func:`ema_rig.rigging.blender.coils.add_recording`.
 A reader failure (``EmaFormatError``) is reported and the scene is left as it was.
 """
 
@@ -53,7 +53,7 @@ def _reader(name: str) -> Callable:
 def _import(op: bpy.types.Operator, context: bpy.types.Context, read: Callable[[], object]) -> set[str]:
     """Shared execute: read, add the recording, report; CANCELLED with an error report on bad input."""
     from ..ema_bvh.errors import EmaFormatError
-    from ..rigging.blender_coils import add_recording
+    from ..rigging.blender.coils import add_recording
 
     path = Path(op.filepath)
     try:
@@ -231,7 +231,7 @@ class EMA_OT_use_armature(bpy.types.Operator):
         return ob is not None and ob.type == "ARMATURE"
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.blender_coils import coils_from_armature
+        from ..rigging.blender.coils import coils_from_armature
 
         try:
             coll = coils_from_armature(context.active_object, scale=self.scale, scene=context.scene)

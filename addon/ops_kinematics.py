@@ -1,7 +1,7 @@
 """Kinematics operators: signals as F-curves on the rig, gesture landmarks as timeline markers.
 
 Each operator gathers its properties, calls one library function of
-:mod:`ema_rig.rigging.blender_kinematics` and reports; a failure is one error
+:mod:`ema_rig.rigging.blender.kinematics` and reports; a failure is one error
 line and the scene stays as it was (the library computes before it writes).
 """
 
@@ -39,7 +39,7 @@ class EMA_OT_add_signals(bpy.types.Operator):
         return context.window_manager.invoke_props_dialog(self)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.blender_kinematics import add_signal_curves
+        from ..rigging.blender.kinematics import add_signal_curves
 
         try:
             names = add_signal_curves(active_recording(context.scene), self.signals, scene=context.scene,
@@ -84,7 +84,7 @@ class EMA_OT_add_landmarks(bpy.types.Operator):
         return context.window_manager.invoke_props_dialog(self)
 
     def _labels(self, context: bpy.types.Context) -> str | None:
-        from ..rigging.blender_labels import label_file_for
+        from ..rigging.blender.labels import label_file_for
 
         if self.source != "LABELS":
             return None
@@ -96,7 +96,7 @@ class EMA_OT_add_landmarks(bpy.types.Operator):
         return str(found)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.blender_kinematics import add_landmark_markers
+        from ..rigging.blender.kinematics import add_landmark_markers
 
         try:
             labels = self._labels(context)

@@ -1,4 +1,4 @@
-"""Live mode operators (thin glue over :mod:`ema_rig.rigging.blender_live`) and their scene settings.
+"""Live mode operators (thin glue over :mod:`ema_rig.rigging.blender.live`) and their scene settings.
 
 Start connects to the LSL stream of the Live panel and drives the rig from a
 ``bpy.app.timers`` tick; Stop ends it, writes the recording and gives the coils
@@ -47,7 +47,7 @@ class EMA_PG_live(bpy.types.PropertyGroup):
 
     @classmethod
     def unregister(cls) -> None:
-        from ..rigging import blender_live
+        from ..rigging.blender import live as blender_live
 
         if blender_live.active_session() is not None:
             blender_live.stop_live()
@@ -55,7 +55,7 @@ class EMA_PG_live(bpy.types.PropertyGroup):
 
 
 def _running() -> bool:
-    from ..rigging.blender_live import active_session
+    from ..rigging.blender.live import active_session
 
     return active_session() is not None
 
@@ -76,8 +76,8 @@ class EMA_OT_live_start(bpy.types.Operator):
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         from ..ema_bvh.live import LiveError
-        from ..rigging.blender_live import start_live
-        from ..rigging.roles import ROLE_PRESETS
+        from ..rigging.blender.live import start_live
+        from ..rigging.geometry.roles import ROLE_PRESETS
 
         s = context.scene.ema_live
         try:
@@ -113,7 +113,7 @@ class EMA_OT_live_stop(bpy.types.Operator):
         return True
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.blender_live import stop_live
+        from ..rigging.blender.live import stop_live
 
         try:
             done = stop_live()

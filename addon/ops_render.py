@@ -1,4 +1,4 @@
-"""Render operator and its settings (thin glue over :func:`~..rigging.render_scene.render_open_recording`).
+"""Render operator and its settings (thin glue over :func:`~..rigging.blender.render_scene.render_open_recording`).
 
 The video is made as ``ema-rig render`` makes it: the active recording rigged
 with the Rig panel's settings in a temporary scene at the chosen frame rate,
@@ -22,7 +22,7 @@ _ERRORS = (ValueError, OSError, RuntimeError)
 
 def output_path(context: bpy.types.Context, settings: EMA_PG_render, recording: bpy.types.Collection) -> Path:
     """The MP4 path the settings name: a file, or ``<recording>.mp4`` in a folder (``//`` = the .blend's folder)."""
-    from ..rigging.blender_coils import recording_info
+    from ..rigging.blender.coils import recording_info
 
     raw = settings.filepath or "//"
     if raw.startswith("//") and not bpy.data.filepath:
@@ -46,7 +46,7 @@ class EMA_OT_render_video(bpy.types.Operator):
         return poll_recording(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.render_scene import render_open_recording
+        from ..rigging.blender.render_scene import render_open_recording
         from .rig_spec import mesh_arrays_from_props, spec_from_props
 
         scene = context.scene

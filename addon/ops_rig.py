@@ -9,7 +9,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import EnumProperty
 
-from ..rigging.roles import ROLE_PRESETS
+from ..rigging.geometry.roles import ROLE_PRESETS
 from .props import active_recording, poll_recording, report_failure
 from .props_rig import PRESET_ITEMS, recording_coils, set_roles
 from .rig_spec import detect_roles, mesh_arrays_from_props, remember_roles, spec_from_props
@@ -30,7 +30,7 @@ class EMA_OT_build_rig(bpy.types.Operator):
         return poll_recording(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.blender_rig import build_rig
+        from ..rigging.blender.rig import build_rig
 
         scene = context.scene
         recording = active_recording(scene)

@@ -10,7 +10,7 @@ import math
 
 import bpy
 
-from ..rigging.blender_coils import recording_info
+from ..rigging.blender.coils import recording_info
 from .props import active_recording
 from .props_rig import role_label
 
@@ -67,13 +67,15 @@ class EMA_PT_recording(bpy.types.Panel):
 
 def _rig_collection(recording: bpy.types.Collection | None) -> bpy.types.Collection | None:
     """The rig built for ``recording`` (None if none yet)."""
-    from ..rigging.blender_rig import rig_collections
+    from ..rigging.blender.rig import rig_collections
 
     found = rig_collections(recording) if recording is not None else []
     return found[0] if found else None
 
 
-class _RigSection:
+class RigSection:
+    """What every EMA sidebar panel shares: the 3-D view's sidebar, the EMA tab."""
+
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "EMA"
@@ -83,7 +85,7 @@ class _RigSection:
         return getattr(context.scene, "ema_rig", None) is not None
 
 
-class EMA_PT_rig(_RigSection, bpy.types.Panel):
+class EMA_PT_rig(RigSection, bpy.types.Panel):
     """Build the tongue and jaw rig of the active recording; roles, meshes and options below"""
 
     bl_idname = "EMA_PT_rig"
@@ -104,7 +106,7 @@ class EMA_PT_rig(_RigSection, bpy.types.Panel):
             layout.label(text=f"{rig.name}: {len(rig.all_objects)} objects", icon="CHECKMARK")
 
 
-class EMA_PT_rig_roles(_RigSection, bpy.types.Panel):
+class EMA_PT_rig_roles(RigSection, bpy.types.Panel):
     """Which coil plays which articulatory role"""
 
     bl_idname = "EMA_PT_rig_roles"
@@ -126,7 +128,7 @@ class EMA_PT_rig_roles(_RigSection, bpy.types.Panel):
             col.prop(item, "coil_choice", text=role_label(item.role))
 
 
-class EMA_PT_rig_meshes(_RigSection, bpy.types.Panel):
+class EMA_PT_rig_meshes(RigSection, bpy.types.Panel):
     """Tongue, maxilla and mandible: built-in, from a file (units, axes) or a mesh object of the scene"""
 
     bl_idname = "EMA_PT_rig_meshes"
@@ -151,7 +153,7 @@ class EMA_PT_rig_meshes(_RigSection, bpy.types.Panel):
                 box.prop(mesh, "object", text="")
 
 
-class EMA_PT_rig_options(_RigSection, bpy.types.Panel):
+class EMA_PT_rig_options(RigSection, bpy.types.Panel):
     """Bind sample, chain, jaw hinge, markers, tongue curve, skin weights and palate collision"""
 
     bl_idname = "EMA_PT_rig_options"
@@ -174,7 +176,7 @@ class EMA_PT_rig_options(_RigSection, bpy.types.Panel):
             layout.prop(rig, "marker_radius_mm")
 
 
-class EMA_PT_geometry(_RigSection, bpy.types.Panel):
+class EMA_PT_geometry(RigSection, bpy.types.Panel):
     """Fit a maxilla mesh onto the recording's palate contour; clean and decimate the active mesh"""
 
     bl_idname = "EMA_PT_geometry"
@@ -199,7 +201,7 @@ class EMA_PT_geometry(_RigSection, bpy.types.Panel):
         layout.operator("ema.prepare_mesh", icon="MOD_DECIM").target_vertices = settings.target_vertices
 
 
-class EMA_PT_evaluate(_RigSection, bpy.types.Panel):
+class EMA_PT_evaluate(RigSection, bpy.types.Panel):
     """How well the rig follows the coils (last mean r), glTF export and label markers"""
 
     bl_idname = "EMA_PT_evaluate"
@@ -207,7 +209,7 @@ class EMA_PT_evaluate(_RigSection, bpy.types.Panel):
     bl_order = 20
 
     def draw(self, context: bpy.types.Context) -> None:
-        from ..rigging.blender_eval import OFFSET_PROP, RESULT_PROP
+        from ..rigging.blender.evaluate import OFFSET_PROP, RESULT_PROP
 
         layout = self.layout
         recording = active_recording(context.scene)
@@ -231,7 +233,7 @@ class EMA_PT_evaluate(_RigSection, bpy.types.Panel):
             layout.operator("ema.add_labels", text="Add Labels", icon="MARKER_HLT")
 
 
-class EMA_PT_render(_RigSection, bpy.types.Panel):
+class EMA_PT_render(RigSection, bpy.types.Panel):
     """Render the active recording to an MP4 video with its sound (as ema-rig render)"""
 
     bl_idname = "EMA_PT_render"

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import bpy
 
-from .panel import _RigSection
+from .panel import RigSection
 from .props import active_recording
 
 
-class EMA_PT_kinematics(_RigSection, bpy.types.Panel):
+class EMA_PT_kinematics(RigSection, bpy.types.Panel):
     """Kinematic signals on the rig (Graph Editor) and gesture landmarks on the timeline"""
 
     bl_idname = "EMA_PT_kinematics"
@@ -21,7 +21,7 @@ class EMA_PT_kinematics(_RigSection, bpy.types.Panel):
         return active_recording(context.scene) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
-        from ..rigging.blender_kinematics import LANDMARK_MARKERS_PROP, SIGNALS_PROP, signal_target
+        from ..rigging.blender.kinematics import LANDMARK_MARKERS_PROP, SIGNALS_PROP, signal_target
 
         layout = self.layout
         recording = active_recording(context.scene)

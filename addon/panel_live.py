@@ -21,7 +21,7 @@ class EMA_PT_live(bpy.types.Panel):
         return getattr(context.scene, "ema_live", None) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
-        from ..rigging.blender_live import active_session
+        from ..rigging.blender.live import active_session
 
         layout = self.layout
         settings = context.scene.ema_live

@@ -78,7 +78,7 @@ def active_recording(scene: bpy.types.Scene) -> bpy.types.Collection | None:
     settings = getattr(scene, "ema_rig", None)
     if settings is not None and settings.recording is not None:
         return settings.recording
-    from ..rigging.blender_coils import recording_collections
+    from ..rigging.blender.coils import recording_collections
 
     found = recording_collections(scene)
     return found[0] if found else None

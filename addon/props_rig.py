@@ -22,7 +22,7 @@ from bpy.props import (
     StringProperty,
 )
 
-from ..rigging.roles import ALL_TONGUE_ROLES, ROLE_PRESETS, ROLES
+from ..rigging.geometry.roles import ALL_TONGUE_ROLES, ROLE_PRESETS, ROLES
 
 #: ``role_preset`` items: detection from coil names, then every preset of :data:`ROLE_PRESETS`.
 PRESET_ITEMS = (
@@ -57,7 +57,7 @@ def role_label(role: str) -> str:
 
 def recording_coils(collection: bpy.types.Collection | None) -> tuple[str, ...]:
     """Coil names of a recording collection, in recording order (empty for None)."""
-    from ..rigging.blender_coils import recording_info
+    from ..rigging.blender.coils import recording_info
 
     return tuple(str(c) for c in recording_info(collection).get("coils", []))
 

@@ -14,10 +14,10 @@ from typing import Any
 import bpy
 import numpy as np
 
-from ..rigging.blender_coils import recording_info
-from ..rigging.blender_parts import mesh_triangles
-from ..rigging.roles import REFERENCE_PRESETS, default_references, default_roles
-from ..rigging.spec import RigSpec
+from ..rigging.blender.coils import recording_info
+from ..rigging.blender.parts import mesh_triangles
+from ..rigging.geometry.roles import REFERENCE_PRESETS, default_references, default_roles
+from ..rigging.plan.spec import RigSpec
 from .props_rig import EMA_PG_mesh, EMA_PG_rig, set_roles, table_roles
 
 __all__ = ["detect_roles", "detected_roles", "mesh_arrays_from_props", "object_mesh_mm", "spec_from_props"]
@@ -29,7 +29,7 @@ _PARTS = ("tongue", "maxilla", "mandible")
 def detected_roles(collection: bpy.types.Collection, *, require_tongue: bool = True,
                    scene: bpy.types.Scene | None = None) -> dict[str, str]:
     """Roles as ``build_rig`` would pick them: the coils' ``ema_role``, else from names and median positions."""
-    from ..rigging.rig_read import default_spec, recording_from_collection
+    from ..rigging.blender.rig_read import default_spec, recording_from_collection
 
     rec, _ = recording_from_collection(collection, scene or bpy.context.scene)
     try:

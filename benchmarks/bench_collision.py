@@ -25,7 +25,7 @@ DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 
 def coil_following(rig, samples: int = 300) -> float:
     """Min over tongue coils and axes of r(coil, its followed tongue vertex), by the rig evaluation."""
-    from ema_rig.rigging.blender_eval import evaluate_rig
+    from ema_rig.rigging.blender.evaluate import evaluate_rig
 
     coils = evaluate_rig(rig, frames=samples, jaw=False, penetration=False)["coils"]
     return min(r for c in coils.values() for r in c["r"] if r is not None)
@@ -35,10 +35,10 @@ def build_case(bpy, case: str, collision: bool = False):
     """(rig, note) for one of the measured cases, with or without collision."""
     from ema_rig.ema_bvh import read_recording
     from ema_rig.ema_bvh.synth import synthetic_speaker
-    from ema_rig.rigging.blender_rig import build_rig
-    from ema_rig.rigging.procedural import procedural_maxilla
-    from ema_rig.rigging.roles import ROLE_PRESETS
-    from ema_rig.rigging.spec import RigSpec
+    from ema_rig.rigging.blender.rig import build_rig
+    from ema_rig.rigging.geometry.procedural import procedural_maxilla
+    from ema_rig.rigging.geometry.roles import ROLE_PRESETS
+    from ema_rig.rigging.plan.spec import RigSpec
 
     bpy.ops.wm.read_homefile(use_empty=True)
     meshes = None
@@ -76,7 +76,7 @@ def build_case(bpy, case: str, collision: bool = False):
 
 
 def measure(bpy, rig, frames=None) -> dict:
-    from ema_rig.rigging.blender_collision import measure_penetration
+    from ema_rig.rigging.blender.collision import measure_penetration
 
     t0 = time.perf_counter()
     m = measure_penetration(rig, frames)
@@ -86,7 +86,7 @@ def measure(bpy, rig, frames=None) -> dict:
 
 
 def run_case(bpy, case: str, methods: list[str]) -> None:
-    from ema_rig.rigging.blender_collision import COLLISION_GROUP, add_collision
+    from ema_rig.rigging.blender.collision import COLLISION_GROUP, add_collision
 
     rig = build_case(bpy, case, collision=False)
     before = measure(bpy, rig)
@@ -112,9 +112,9 @@ def fps(bpy, methods: list[str], n_frames: int = 2000) -> None:
     from bench_rig import procedural_meshes
 
     from ema_rig.ema_bvh.synth import synthetic_speaker
-    from ema_rig.rigging.blender_collision import add_collision, remove_collision
-    from ema_rig.rigging.blender_rig import build_rig
-    from ema_rig.rigging.spec import RigSpec
+    from ema_rig.rigging.blender.collision import add_collision, remove_collision
+    from ema_rig.rigging.blender.rig import build_rig
+    from ema_rig.rigging.plan.spec import RigSpec
 
     bpy.ops.wm.read_homefile(use_empty=True)
     rec = synthetic_speaker(duration_s=n_frames / 24 + 1)[0]
@@ -148,9 +148,9 @@ def search(bpy, repeats: int = 5) -> None:
     make this query; inside Blender it runs on ``mathutils.bvhtree`` (a stock
     Blender has no scipy), outside it can use the scipy KD-tree search.
     """
-    from ema_rig.rigging.blender_collision import _bvh_nearest
-    from ema_rig.rigging.blender_parts import mesh_triangles
-    from ema_rig.rigging.collision import MeshDistance
+    from ema_rig.rigging.blender.collision import _bvh_nearest
+    from ema_rig.rigging.blender.parts import mesh_triangles
+    from ema_rig.rigging.mesh.collision import MeshDistance
 
     print("\nexact depth of every tongue vertex (bind pose), median of", repeats, "runs:")
     print(f"| {'case':<10} | {'points':>7} | {'BVHTree s':>10} | {'scipy s':>10} | {'BVHTree / scipy':>15} | same |")

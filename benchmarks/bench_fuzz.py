@@ -2,7 +2,7 @@
 
     python benchmarks/bench_fuzz.py [--mutants 10000] [--formats bvh,est-ascii] [--no-crafted]
 
-Fuzz: per format (seed files from ``tests/fuzz_corpus.py``: the fixtures plus a
+Fuzz: per format (seed files from ``tests/ema_bvh/fuzz_corpus.py``: the fixtures plus a
 Carstens text table and AG500/AG50x amplitude files) ``--mutants`` seeded
 mutants, each written under its seed's file name and read with
 ``read_recording``, once timed and once under tracemalloc (peak bytes of that

@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ema_rig.rigging.mesh_prep import decimate, prepare_mesh
-from ema_rig.rigging.meshes import load_mesh, subdivide_to_edge
-from ema_rig.rigging.pointsets import apply_matrix, densify_polyline, rotation_matrix
-from ema_rig.rigging.registration import oral_faces, register_maxilla_to_palate_contour, register_mesh
-from ema_rig.rigging.volume import mesh_from_volume
+from ema_rig.rigging.mesh.io import load_mesh, subdivide_to_edge
+from ema_rig.rigging.mesh.pointsets import apply_matrix, densify_polyline, rotation_matrix
+from ema_rig.rigging.mesh.prep import decimate, prepare_mesh
+from ema_rig.rigging.mesh.registration import oral_faces, register_maxilla_to_palate_contour, register_mesh
+from ema_rig.rigging.mesh.volume import mesh_from_volume
 
 
 def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:

@@ -52,7 +52,7 @@ def main() -> None:
     import bpy
 
     from ema_rig.ema_bvh.bvh import read_bvh
-    from ema_rig.rigging.blender_coils import add_recording
+    from ema_rig.rigging.blender.coils import add_recording
 
     rec = synthetic(args.coils, args.frames)
     with tempfile.TemporaryDirectory(prefix="ema-bench-") as tmp:

@@ -6,7 +6,7 @@ A separate process (as a device would be) replays the AG501 recording of
 ``../shared/data`` as an LSL outlet at 250 Hz, looped for ``--seconds``, over
 loopback only.  This process builds the default rig (roles ag501-reidy, tongue–
 palate collision on) on the first second of the stream and then runs what
-the Blender timer runs: :func:`rigging.blender_live.tick` every ``--poll-ms``
+the Blender timer runs: :func:`rigging.blender.live.tick` every ``--poll-ms``
 ms.  After each tick that showed a sample, the evaluated coil empty and the
 evaluated tongue mesh are read (so the pose is really there), and the latency
 is ``local_clock()`` minus the sample's LSL timestamp (the time it was due to
@@ -58,8 +58,8 @@ def main() -> int:
     import bpy
 
     from ema_rig.ema_bvh.readers import read_recording
-    from ema_rig.rigging import blender_live
-    from ema_rig.rigging.roles import ROLE_PRESETS
+    from ema_rig.rigging.blender import live as blender_live
+    from ema_rig.rigging.geometry.roles import ROLE_PRESETS
 
     path = DATA / args.file
     rec = read_recording(path)

@@ -27,9 +27,9 @@ from pathlib import Path
 
 def per_frame(tmp: Path, frames: int) -> list[tuple[str, float]]:
     from ema_rig.ema_bvh.synth import synthetic_recording
-    from ema_rig.rigging import render
-    from ema_rig.rigging.blender_scene import build_scene, new_scene
-    from ema_rig.rigging.cli_render import quiet_stdout
+    from ema_rig.rigging.blender import render
+    from ema_rig.rigging.blender.scene import build_scene, new_scene
+    from ema_rig.rigging.cli.render import quiet_stdout
 
     rec = synthetic_recording(duration_s=frames / 25)
     rows = []
@@ -47,9 +47,9 @@ def per_frame(tmp: Path, frames: int) -> list[tuple[str, float]]:
 def with_strip(tmp: Path, frames: int) -> list[tuple[str, float]]:
     from ema_rig.ema_bvh.labels import Label
     from ema_rig.ema_bvh.synth import synthetic_audio, synthetic_speaker, write_wav
-    from ema_rig.rigging import render
-    from ema_rig.rigging.blender_scene import build_scene, new_scene
-    from ema_rig.rigging.cli_render import quiet_stdout
+    from ema_rig.rigging.blender import render
+    from ema_rig.rigging.blender.scene import build_scene, new_scene
+    from ema_rig.rigging.cli.render import quiet_stdout
 
     rec, truth = synthetic_speaker(duration_s=frames / 25)
     wav = write_wav(tmp / "strip.wav", synthetic_audio(truth, 16000), 16000)
@@ -86,8 +86,8 @@ def _utterance(tmp: Path, name: str, seconds: float, seed: int, wav: bool) -> Pa
 
 
 def end_to_end(tmp: Path) -> list[tuple[str, float]]:
-    from ema_rig.rigging.cli_render import quiet_stdout
-    from ema_rig.rigging.render import render_recording
+    from ema_rig.rigging.blender.render import render_recording
+    from ema_rig.rigging.cli.render import quiet_stdout
 
     src = _utterance(tmp, "utt3s", 3.0, 0, wav=True)
     start = time.perf_counter()

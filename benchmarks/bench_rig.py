@@ -32,8 +32,8 @@ def _sized(build, target: int, lo: int = 20, hi: int = 1000) -> tuple[np.ndarray
 
 def procedural_meshes(rec, spec, n_tongue: int, n_jaw: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Procedural tongue, mandible and maxilla of about the requested vertex counts (mm)."""
-    from ema_rig.rigging.procedural import procedural_mandible, procedural_maxilla, procedural_tongue
-    from ema_rig.rigging.rig_plan import plan_rig
+    from ema_rig.rigging.geometry.procedural import procedural_mandible, procedural_maxilla, procedural_tongue
+    from ema_rig.rigging.plan.rig_plan import plan_rig
 
     plan = plan_rig(rec, spec)
     tongue = procedural_tongue(plan.through_mm, target_vertices=n_tongue)
@@ -45,7 +45,7 @@ def procedural_meshes(rec, spec, n_tongue: int, n_jaw: int) -> dict[str, tuple[n
 
 def blend_meshes(bpy, path: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """artimate's Tongue/Mandible/Maxilla (cm, +x front) as {part: (vertices mm, triangles)}, canonical axes."""
-    from ema_rig.rigging.blender_parts import blend_file_meshes
+    from ema_rig.rigging.blender.parts import blend_file_meshes
 
     got = blend_file_meshes(path, ["Tongue", "Mandible", "Maxilla"], scale_mm=10.0, axes="artimate")
     return {name.lower(): mesh for name, mesh in got.items()}
@@ -62,9 +62,9 @@ def main() -> None:
     import bpy
 
     from ema_rig.ema_bvh.synth import synthetic_speaker
-    from ema_rig.rigging.blender_coils import add_recording
-    from ema_rig.rigging.blender_rig import build_rig
-    from ema_rig.rigging.spec import RigSpec
+    from ema_rig.rigging.blender.coils import add_recording
+    from ema_rig.rigging.blender.rig import build_rig
+    from ema_rig.rigging.plan.spec import RigSpec
 
     bpy.ops.wm.read_homefile(use_empty=True)
     rec = synthetic_speaker(duration_s=max(10.0, args.frames / 24 + 1))[0]

@@ -4,7 +4,7 @@ Run from the project folder: ``python docs/make_images.py`` (about half a minute
 Writes ``anatomy_sagittal.png`` and ``anatomy_oblique.png`` (the built-in anatomy,
 Workbench, as ``ema-rig render`` draws it), ``video_strip.png`` (a frame of a video
 with the data strip ``waveform,T1.z,jaw`` and labels) and, when chromium and
-node's playwright-core are there (as for tests/test_web_page.py), ``web_page.png``
+node's playwright-core are there (as for tests/rigging/outputs/test_web_page.py), ``web_page.png``
 (the page of ``ema-rig export -o page.html``).  Nothing from ../shared/data is used.
 """
 
@@ -25,11 +25,11 @@ ROOT = HERE.parent
 def main() -> None:
     from ema_rig.ema_bvh.labels import Label
     from ema_rig.ema_bvh.synth import synthetic_audio, synthetic_speaker, write_wav
-    from ema_rig.rigging.blender_scene import build_scene, new_scene
-    from ema_rig.rigging.cli_render import quiet_stdout
-    from ema_rig.rigging.export_page import export_page
-    from ema_rig.rigging.render import add_audio, add_data_strip, render_still, set_fps, setup_render
-    from ema_rig.rigging.spec import RigSpec
+    from ema_rig.rigging.blender.export_page import export_page
+    from ema_rig.rigging.blender.render import add_audio, add_data_strip, render_still, set_fps, setup_render
+    from ema_rig.rigging.blender.scene import build_scene, new_scene
+    from ema_rig.rigging.cli.render import quiet_stdout
+    from ema_rig.rigging.plan.spec import RigSpec
 
     OUT.mkdir(parents=True, exist_ok=True)
     rec, truth = synthetic_speaker(duration_s=2.0)

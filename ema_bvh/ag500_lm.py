@@ -15,7 +15,7 @@ import dataclasses
 
 import numpy as np
 
-from .ag500_model import TRANSMITTER_AXES, TRANSMITTER_POSITIONS_MM, _terms
+from .ag500_model import TRANSMITTER_AXES, TRANSMITTER_POSITIONS_MM, model_terms
 
 __all__ = ["Fit", "global_search", "levenberg_marquardt", "search_grid"]
 
@@ -55,7 +55,7 @@ def _tangents(o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _evaluate(a, k, p, o):
     """Residuals (6, N), cost (N,), Jacobian (5, 6, N) in (x, y, z, tangent a, tangent b), tangents (3, N)."""
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        model, jp, jo = _terms(p, o, k, jacobian=True)
+        model, jp, jo = model_terms(p, o, k, jacobian=True)
         u, v = _tangents(o)
         r = a - model
         cost = np.einsum("kn,kn->n", r, r)

@@ -98,7 +98,7 @@ _MD0 = np.sum(TRANSMITTER_AXES * TRANSMITTER_POSITIONS_MM, axis=1)[:, None]  # Î
 _TT2 = np.sum(TRANSMITTER_POSITIONS_MM**2, axis=1)[:, None]
 
 
-def _terms(p: np.ndarray, o: np.ndarray, k: np.ndarray, jacobian: bool):
+def model_terms(p: np.ndarray, o: np.ndarray, k: np.ndarray, jacobian: bool):
     """Amplitudes ``(6, N)`` and optionally dA/dp, dA/do ``(3, 6, N)``; inputs ``p, o`` (3, N), ``k`` (6, N|1).
 
     Samples run along the last (contiguous) axis so that each numpy call works
@@ -146,7 +146,7 @@ def forward_amplitudes(
     """
     p, o, k, shape = _prepare(positions_mm, axes, calibration)
     with np.errstate(divide="ignore", invalid="ignore"):
-        amps, _, _ = _terms(p.T, o.T, k.T, jacobian=False)
+        amps, _, _ = model_terms(p.T, o.T, k.T, jacobian=False)
     return amps.T.reshape(*shape, 6)
 
 
@@ -173,7 +173,7 @@ def forward_jacobian(
     p, o, k, shape = _prepare(positions_mm, axes, calibration)
     with np.errstate(divide="ignore", invalid="ignore"):
         o = o / np.linalg.norm(o, axis=-1, keepdims=True)
-        amps, jp, jo = _terms(p.T, o.T, k.T, jacobian=True)
+        amps, jp, jo = model_terms(p.T, o.T, k.T, jacobian=True)
         dphi, dtheta = _angle_derivatives(o)
     deg = np.pi / 180.0
     ja = np.einsum("jin,nj->in", jo, dphi) * deg

@@ -4,7 +4,7 @@ Time convention (one place, used by the sound strip, the labels and the renderer
 
 * **EMA clock**: ``Recording.times`` in seconds; ``t0 = times[0]``.  EMA time
   ``t`` is drawn at scene frame ``frame_start + (t - t0) * fps / fps_base``
-  (as :func:`ema_rig.rigging.keys.scene_frames` keys it).
+  (as :func:`ema_rig.rigging.geometry.keys.scene_frames` keys it).
 * **Audio clock**: seconds from the first audio sample.  ``audio time = EMA
   time + offset_s``.  ``offset_s = 0`` means both clocks started together
   (the usual corpus assumption, e.g. MOCHA); ``offset_s > 0`` means the audio

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._atomic import atomic_write
+from .atomic import atomic_write
 from .axes import normalize
 from .orientation import CANONICAL_TO_BVH, axis_to_euler, choose_pole, pole_channels, sign_continuous
 from .recording import Recording

@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from ._atomic import atomic_write
 from ._files import read_input
 from ._scan import is_plain_number
+from .atomic import atomic_write
 from .axes import CARSTENS_TO_CANONICAL, axis_to_phi_theta, phi_theta_to_axis, to_canonical
 from .errors import EmaFormatError
 from .recording import Recording, finite_rows
@@ -187,7 +187,8 @@ def _refuse_implausible(path: PathLike, found: tuple[str, int] | None, raw: np.n
                              f"format a file without header can be), {why}", offset=offset)
 
 
-def _coil_names(n: int, channel_names: ChannelNames) -> list[str]:
+def channel_coil_names(n: int, channel_names: ChannelNames) -> list[str]:
+    """Coil names for ``n`` sockets: ``Ch1 … ChN``, renamed by a {socket: name} map or a list in socket order."""
     names = [f"Ch{i + 1}" for i in range(n)]
     if isinstance(channel_names, Mapping):
         for socket, name in channel_names.items():
@@ -202,7 +203,7 @@ def _coil_names(n: int, channel_names: ChannelNames) -> list[str]:
     return names
 
 
-def _to_recording(
+def raw_to_recording(
     raw: np.ndarray,
     rate: float,
     *,
@@ -213,9 +214,10 @@ def _to_recording(
     drop_inactive: bool,
     path: PathLike,
 ) -> Recording:
+    """Raw Carstens samples ``(F, C, 7)`` (x, y, z, phi, theta, rms, extra; mm, degrees) → a canonical Recording."""
     """Raw Carstens samples ``(F, C, 7)`` → canonical :class:`Recording` (shared by all readers)."""
     n_frames, n_ch, _ = raw.shape
-    names = _coil_names(n_ch, channel_names)
+    names = channel_coil_names(n_ch, channel_names)
     inactive = np.all(raw == 0.0, axis=(0, 2)) if n_frames else np.zeros(n_ch, dtype=bool)
     keep = np.flatnonzero(~inactive) if drop_inactive else np.arange(n_ch)
     raw, inactive = raw[:, keep], inactive[keep]
@@ -279,7 +281,7 @@ def read_pos(
     if check_values and header.size == 0:
         _refuse_implausible(path, ag500_implausible(raw), raw, ".pos")
     source = "carstens-ag500-pos" if header.size == 0 else "carstens-ag50x-pos"
-    return _to_recording(raw, header.sample_rate, source=source, meta=_header_meta(header),
+    return raw_to_recording(raw, header.sample_rate, source=source, meta=_header_meta(header),
                          channel_names=channel_names, rms_max=rms_max, drop_inactive=drop_inactive, path=path)
 
 
@@ -405,7 +407,7 @@ def write_pos(
 
 
 def _recording_to_raw(rec: Recording) -> np.ndarray:
-    """Canonical Recording → raw Carstens samples ``(F, C, 7)`` (inverse of :func:`_to_recording`)."""
+    """Canonical Recording → raw Carstens samples ``(F, C, 7)`` (inverse of :func:`raw_to_recording`)."""
     back = CARSTENS_TO_CANONICAL.T
     raw = np.zeros((rec.n_frames, rec.n_coils, 7))
     raw[..., 0:3] = to_canonical(rec.positions, back)
@@ -457,7 +459,7 @@ def read_carstens_text(
             raise EmaFormatError(path, f"{n_ch} channels, but {os.fspath(like_pos)} has {header.n_channels}")
         rate, meta = header.sample_rate, _header_meta(header)
     meta["text_file"] = os.fspath(path)
-    return _to_recording(values.reshape(rows, n_ch, 7), rate, source="carstens-text", meta=meta,
+    return raw_to_recording(values.reshape(rows, n_ch, 7), rate, source="carstens-text", meta=meta,
                          channel_names=channel_names, rms_max=rms_max, drop_inactive=drop_inactive, path=path)
 
 

@@ -146,7 +146,7 @@ def _run_job(job: Job, opts: dict) -> Outcome:
 
 
 def _convert(job: Job, opts: dict) -> Outcome:
-    from ._atomic import check_output_path
+    from .atomic import check_output_path
     from .bvh import write_bvh
 
     caught: list[str] = []

@@ -21,9 +21,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._atomic import atomic_write
 from ._files import input_error, input_size
 from ._scan import IS_SPACE, nth_true, token_starts
+from .atomic import atomic_write
 from .errors import EmaFormatError
 
 if TYPE_CHECKING:

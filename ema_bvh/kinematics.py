@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._atomic import atomic_write
+from .atomic import atomic_write
 from .recording import Recording
 
 __all__ = [
@@ -248,9 +248,9 @@ def palate_distance(rec: Recording, coil: str, palate: Palate | np.ndarray) -> n
     if pal.kind == "contour":
         out[ok] = _segment_distance(q, pal.points)
     else:
-        from .processing import _scipy
+        from .processing import scipy_module
 
-        out[ok] = _scipy("spatial").cKDTree(pal.points).query(q)[0]
+        out[ok] = scipy_module("spatial").cKDTree(pal.points).query(q)[0]
     return out
 
 

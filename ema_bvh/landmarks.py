@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from ._atomic import atomic_write
+from .atomic import atomic_write
 from .kinematics import (
     Palate,
     SignalSpec,
@@ -212,9 +212,9 @@ class GestureFinder:
         if smooth:
             if not 0.0 < smooth < 1.0:
                 raise ValueError(f"smooth must be a fraction of the Nyquist frequency in (0, 1), got {smooth!r}")
-            from .processing import _scipy
+            from .processing import scipy_module
 
-            signal_mod = _scipy("signal")
+            signal_mod = scipy_module("signal")
             b, a = signal_mod.butter(3, smooth)
             if len(fv) > 3 * max(len(a), len(b)):
                 fv = signal_mod.filtfilt(b, a, fv)

@@ -57,7 +57,8 @@ class StreamLost(LiveError):
     """The stream's source went away (the device stopped or the network broke)."""
 
 
-def _pylsl():
+def pylsl_module():
+    """The pylsl module, or a LiveError that says how to install it."""
     try:
         import pylsl
     except ImportError as exc:  # pragma: no cover - pylsl is part of the live/test extras
@@ -70,7 +71,7 @@ def _pylsl():
 
 def _lsl_error(name: str) -> type[BaseException]:
     """pylsl's ``LostError`` / ``TimeoutError`` (in pylsl.util since 1.16, at the top level before)."""
-    pylsl = _pylsl()
+    pylsl = pylsl_module()
     try:
         from pylsl import util
     except ImportError:  # pragma: no cover - older pylsl
@@ -240,7 +241,7 @@ class LiveBlock:
 def stream_info(layout: StreamLayout, name: str, sample_rate: float, *, stream_type: str = DEFAULT_TYPE,
                 source_id: str = "", recording: str = "") -> Any:
     """The pylsl ``StreamInfo`` of an EMA stream, channels described under ``desc/channels``."""
-    pylsl = _pylsl()
+    pylsl = pylsl_module()
     info = pylsl.StreamInfo(name, stream_type, layout.n_channels, float(sample_rate), pylsl.cf_float32,
                             source_id or f"ema-rig:{name}")
     channels = info.desc().append_child("channels")
@@ -276,7 +277,7 @@ def stream_recording(rec: Recording, name: str = "ema-rig", *, stream_type: str 
         raise ValueError(f"speed must be a positive factor, got {speed!r}")
     if rec.n_frames == 0:
         raise ValueError("the recording has no samples to stream")
-    pylsl = _pylsl()
+    pylsl = pylsl_module()
     layout = StreamLayout.for_coils(rec.coils, rec.orientations is not None)
     values = layout.encode(rec.positions, rec.orientations, rec.valid)
     rel = (rec.times - rec.times[0]) / speed
@@ -351,7 +352,7 @@ class LiveSource:
 
     def open(self, timeout: float | None = None) -> LiveSource:
         """Find the stream and open it (LiveError naming the stream when it is not there or not EMA)."""
-        pylsl = _pylsl()
+        pylsl = pylsl_module()
         timeout = self.timeout if timeout is None else float(timeout)
         found = pylsl.resolve_bypred(self._predicate(), 1, timeout)
         if not found:

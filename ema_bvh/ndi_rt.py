@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from .axes import normalize, quaternion_to_matrix, to_canonical
-from .live import LiveBlock, LiveError, StreamLayout, _pylsl, stream_info
+from .live import LiveBlock, LiveError, StreamLayout, pylsl_module, stream_info
 
 __all__ = ["DEFAULT_PORT", "WaveClient", "WaveFrame", "bridge_wave", "frames_to_block", "pack_frame",
            "pack_packet", "parse_frame"]
@@ -205,7 +205,7 @@ def bridge_wave(host: str, port: int = DEFAULT_PORT, name: str = "NDI Wave", *, 
     plus the device's own time since then, so the Wave's sample spacing is kept.
     Stops at ``stop``, after ``max_frames``, or when the server closes (LiveError).
     """
-    pylsl = _pylsl()
+    pylsl = pylsl_module()
     stop = stop or threading.Event()
     client = WaveClient(host, port)
     outlet, layout, sent = None, None, 0

@@ -49,7 +49,7 @@ def _signs(axes: np.ndarray) -> np.ndarray:
     return np.concatenate(([1.0], np.cumprod(np.where(flip, -1.0, 1.0))))
 
 
-def _scipy(module: str):
+def scipy_module(module: str):
     """A scipy submodule, or an ImportError that says what to do (Blender ships only numpy)."""
     import importlib
 
@@ -130,7 +130,7 @@ def _interp(t: np.ndarray, y: np.ndarray, tq: np.ndarray, method: str) -> np.nda
     """Values ``y`` (K, 3) known at ``t`` evaluated at ``tq`` (linear or PCHIP)."""
     if method == "linear" or len(t) < 3:
         return np.stack([np.interp(tq, t, y[:, k]) for k in range(y.shape[1])], axis=1)
-    return _scipy("interpolate").PchipInterpolator(t, y, axis=0, extrapolate=False)(tq)
+    return scipy_module("interpolate").PchipInterpolator(t, y, axis=0, extrapolate=False)(tq)
 
 
 def lowpass(rec: Recording, cutoff_hz: float = 20.0, order: int = 5) -> Recording:
@@ -140,7 +140,7 @@ def lowpass(rec: Recording, cutoff_hz: float = 20.0, order: int = 5) -> Recordin
     Runs not longer than the filter's pad length (3·(2·sections+1) samples, 21 for
     order 5) are left unfiltered and counted in ``meta["processing"]``.
     """
-    signal = _scipy("signal")
+    signal = scipy_module("signal")
     nyquist = rec.sample_rate / 2.0
     if not np.isfinite(cutoff_hz) or not 0 < cutoff_hz < nyquist:
         raise ValueError(f"cutoff must lie between 0 and the Nyquist frequency {nyquist:g} Hz, got {cutoff_hz!r}")

@@ -23,11 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from ._atomic import atomic_write
 from .ag500_model import scale_factors
 from .ag500_track import STATUS, TrackOptions, rms_from_cost, track
+from .atomic import atomic_write
 from .axes import axis_to_phi_theta, phi_theta_to_axis
-from .carstens import Amplitudes, _coil_names, _to_recording, read_amplitudes
+from .carstens import Amplitudes, channel_coil_names, raw_to_recording, read_amplitudes
 from .errors import EmaFormatError
 from .recording import Recording
 
@@ -163,7 +163,7 @@ def solve_amplitudes(
         raise ValueError(message) if path is None else EmaFormatError(path, message)
     n_frames, n_coils, _ = a.shape
     cal = load_calibration(calibration, n_coils)
-    names = _coil_names(n_coils, coil_names)
+    names = channel_coil_names(n_coils, coil_names)
     if not (int(max_iter) >= 1 and float(tol) > 0 and float(max_radius_mm) > 0
             and (rms_max is None or float(rms_max) > 0)):
         raise ValueError(f"need max_iter >= 1 and positive tol, max_radius_mm, rms_max; got {max_iter}, {tol}, "
@@ -203,7 +203,7 @@ def solve_amplitudes(
         "status_counts": {STATUS[int(s)]: int(n) for s, n in zip(*np.unique(res.status[:, ~inactive],
                                                                             return_counts=True), strict=True)},
     }
-    rec = _to_recording(raw, float(sample_rate), source="carstens-ag500-amp", meta=meta,
+    rec = raw_to_recording(raw, float(sample_rate), source="carstens-ag500-amp", meta=meta,
                         channel_names=dict(enumerate(names, start=1)), rms_max=None, drop_inactive=drop_inactive,
                         path=path)
     keep = [names.index(c) for c in rec.coils]

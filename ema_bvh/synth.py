@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._atomic import atomic_write
+from .atomic import atomic_write
 from .recording import Recording
 
 __all__ = [

@@ -1,24 +1,14 @@
-"""Rig geometry (pure numpy/trimesh) and the builders that create Blender data.
+"""From a recording to a Blender rig, in layers that are also dependency boundaries.
 
-``build_rig`` and ``Rig`` need Blender (``bpy``) and are imported on first use,
-so the pure modules (``rigging.geometry``, ``rigging.roles``, ``rigging.spec``)
-work in any Python.
+Each sub-package may import the ones before it (and :mod:`ema_rig.ema_bvh`), never one after:
+
+* :mod:`.geometry` — numpy only: midline, bones, weights, hinge, built-in anatomy, roles;
+* :mod:`.mesh` — mesh files and scans (trimesh, scipy, pymeshlab inside functions);
+* :mod:`.plan` — the rig's settings and its design, computed without Blender;
+* :mod:`.outputs` — bpy-free writers and metrics (evaluation, glTF, strip, web page);
+* :mod:`.blender` — the only code that imports ``bpy``;
+* :mod:`.cli` — the ``ema-rig`` command, the demo, the headless batch script, the extension build.
+
+``tests/test_layers.py`` derives these rules from the folders.  ``docs/architecture.md``
+draws the data flow.
 """
-
-from __future__ import annotations
-
-from typing import Any
-
-__all__ = ["Rig", "RigSpec", "build_rig"]
-
-
-def __getattr__(name: str) -> Any:
-    if name in ("build_rig", "Rig"):
-        from . import blender_rig
-
-        return getattr(blender_rig, name)
-    if name == "RigSpec":
-        from .spec import RigSpec
-
-        return RigSpec
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -78,7 +78,7 @@ def bpy():
 @pytest.fixture(scope="session")
 def extension_zip(tmp_path_factory) -> Path:
     pytest.importorskip("bpy")  # blender_ext.py ships with the bpy module
-    from ema_rig.rigging.extension import build_extension
+    from ema_rig.rigging.cli.extension import build_extension
 
     return build_extension(tmp_path_factory.mktemp("ext"))[0]  # this machine's platform
 

@@ -235,10 +235,10 @@ def test_render_into_a_missing_folder_reports_one_line(scene, shared_data, tmp_p
 
 
 def test_headless_batch_render_from_the_installed_extension(ext, shared_data, tmp_path):
-    """``blender -b --python <extension>/rigging/batch.py -- render …``: the same in this bpy-only Python."""
+    """``blender -b --python <extension>/rigging/cli/batch.py -- render …``: the same in this bpy-only Python."""
     import subprocess
 
-    batch = Path(ext.__file__).parent / "rigging" / "batch.py"
+    batch = Path(ext.__file__).parent / "rigging" / "cli" / "batch.py"
     out = tmp_path / "batch.mp4"
     cmd = [sys.executable, str(batch), "--", "render", str(shared_data / "mocha/fsew0_001_reconstructed_binary.ema"),
            "-o", str(out), "--resolution", "64x36", "--fps", "4", "--roles", "mocha"]
@@ -378,7 +378,7 @@ def test_live_start_tick_stop_records(scene, ext, stream, tmp_path):
     import numpy as np
 
     rec, name = stream
-    blender_live = importlib.import_module(f"{MODULE}.rigging.blender_live")
+    blender_live = importlib.import_module(f"{MODULE}.rigging.blender.live")
     settings = scene.ema_live
     settings.stream_name, settings.role_preset, settings.record_path = name, "ag501-reidy", str(tmp_path / "s.est")
     assert bpy.ops.ema.live_start() == {"FINISHED"}

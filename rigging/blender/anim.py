@@ -1,0 +1,113 @@
+"""Animation data on both sides of Blender 4.4's slotted actions: one place for writing and reading F-curves.
+
+Blender 4.4 moved F-curves from ``Action.fcurves`` into a channelbag of an
+action slot (``bpy_extras.anim_utils.action_ensure_channelbag_for_slot``);
+4.2 LTS and 4.3 have only ``Action.fcurves``.  Every module that keys or reads
+animation goes through :func:`new_channels`, :func:`object_fcurves` and
+:func:`write_fcurve`, so the whole extension runs on 4.2 through 5.0.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import bpy
+import numpy as np
+
+from ..geometry import keys
+
+__all__ = ["LINEAR", "goto_frame", "has_slotted_actions", "new_channels", "object_fcurves", "write_fcurve"]
+
+LINEAR = keys.INTERPOLATION["LINEAR"]
+_JITTER = keys.KEY_TYPE["JITTER"]
+
+
+def goto_frame(scene: bpy.types.Scene, frame: float) -> None:
+    """Evaluate ``scene`` at a fractional scene frame (``frame_set`` with the fraction as subframe)."""
+    whole = math.floor(frame)
+    scene.frame_set(int(whole), subframe=float(frame - whole))
+
+
+def has_slotted_actions() -> bool:
+    """True on Blender 4.4 and later (actions with slots and channelbags)."""
+    return "slots" in bpy.types.Action.bl_rna.properties
+
+
+class _LegacyChannels:
+    """The channelbag interface (``fcurves.new(..., group_name=)``, ``find``, iteration) on a pre-4.4 action."""
+
+    def __init__(self, action: Any) -> None:
+        self.fcurves = self
+        self._action = action
+
+    def new(self, data_path: str, index: int = 0, group_name: str = "") -> Any:
+        return self._action.fcurves.new(data_path, index=index, action_group=group_name)
+
+    def find(self, data_path: str, index: int = 0) -> Any:
+        return self._action.fcurves.find(data_path, index=index)
+
+    def __iter__(self):
+        return iter(self._action.fcurves)
+
+    def __len__(self) -> int:
+        return len(self._action.fcurves)
+
+
+def new_channels(ob: bpy.types.ID, action: bpy.types.Action, slot_name: str | None = None) -> Any:
+    """Assign ``action`` to ``ob`` and return where its F-curves go (a channelbag, or the legacy action).
+
+    4.4+: ``action`` gets a slot of its own for ``ob``, so one action can animate
+    many objects.  4.2/4.3 have no slots: an action already in use gets a new
+    action of its own for ``ob``, named after both.
+    """
+    anim = ob.animation_data_create()
+    if not has_slotted_actions():
+        if action.users or len(action.fcurves):
+            action = bpy.data.actions.new(f"{action.name} {slot_name or ob.name}")
+        anim.action = action
+        return _LegacyChannels(action)
+    anim.action = action
+    from bpy_extras import anim_utils
+
+    slot = action.slots.new(id_type=ob.id_type, name=slot_name or ob.name)
+    anim.action_slot = slot
+    return anim_utils.action_ensure_channelbag_for_slot(action, slot)
+
+
+def object_fcurves(ob: bpy.types.ID) -> Any | None:
+    """The F-curves animating ``ob`` (its slot's channelbag, or a pre-4.4 action's), or None."""
+    anim = getattr(ob, "animation_data", None)
+    if anim is None or anim.action is None:
+        return None
+    if not has_slotted_actions():
+        return _LegacyChannels(anim.action)
+    slot = anim.action_slot
+    if slot is None:
+        return None
+    from bpy_extras import anim_utils
+
+    return anim_utils.action_get_channelbag_for_slot(anim.action, slot)
+
+
+def write_fcurve(channels: Any, data_path: str, index: int, frames: np.ndarray, values: np.ndarray, *,
+                 interpolation: int = LINEAR, held: np.ndarray | None = None, group: str = "") -> Any:
+    """One F-curve written in bulk: keys at ``frames`` with ``values``; ``held`` keys are typed JITTER.
+
+    Keys are sorted and linear, so instead of ``fc.update()`` (most of the
+    write time) the handles are put on the keys: nothing for Blender to
+    recompute, and the Graph Editor frames the curve correctly.  Enum arrays
+    are passed as uint8, Blender's internal char storage (the raw fast path).
+    """
+    fc = channels.fcurves.new(data_path, index=index, group_name=group)
+    points = fc.keyframe_points
+    n = len(frames)
+    points.add(n)
+    co = keys.key_coordinates(frames, values)
+    points.foreach_set("co", co)
+    points.foreach_set("handle_left", co)
+    points.foreach_set("handle_right", co)
+    points.foreach_set("interpolation", np.full(n, interpolation, dtype=np.uint8))
+    if held is not None and held.any():
+        points.foreach_set("type", np.where(held, _JITTER, 0).astype(np.uint8))
+    return fc

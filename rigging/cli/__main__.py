@@ -1,0 +1,7 @@
+"""``python -m ema_rig.rigging.cli``: the ``ema-rig`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())
