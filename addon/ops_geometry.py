@@ -58,7 +58,7 @@ def recording_palate(scene: bpy.types.Scene, recording: bpy.types.Collection,
     from .rig_spec import detected_roles
 
     rec, _ = recording_from_collection(recording, scene)
-    roles = table_roles(scene.ema_rig.rig) or detected_roles(recording, require_tongue=False, scene=scene)
+    roles = table_roles(scene.ema_rig.rig) or detected_roles(recording, require_tongue=False)
     if not any(r in roles for r in TONGUE_ROLES):
         raise ValueError("no tongue coils: assign the tongue roles in the Rig panel's role table")
     contour = palate_contour(rec, roles, n_points=CONTOUR_POINTS)

@@ -26,27 +26,22 @@ _UNITS = {"AUTO": None, "MM": "mm", "CM": "cm", "M": "m"}
 _PARTS = ("tongue", "maxilla", "mandible")
 
 
-def detected_roles(collection: bpy.types.Collection, *, require_tongue: bool = True,
-                   scene: bpy.types.Scene | None = None) -> dict[str, str]:
-    """Roles as ``build_rig`` would pick them: the coils' ``ema_role``, else from names and median positions."""
-    from ..rigging.blender.rig_read import default_spec, recording_from_collection
+def detected_roles(collection: bpy.types.Collection, *, require_tongue: bool = True) -> dict[str, str]:
+    """Roles as ``build_rig`` would pick them: the coils' ``ema_role``, else from names and median positions
+    (stored with the collection: no F-curve is read on a change of the recording)."""
+    from ..rigging.blender.rig_read import coil_positions, default_spec
 
-    rec, _ = recording_from_collection(collection, scene or bpy.context.scene)
     try:
-        return dict(default_spec(collection, rec).roles)
+        return dict(default_spec(collection).roles)
     except ValueError:
         if require_tongue:
             raise
-    with np.errstate(all="ignore"):
-        med = np.array([np.nanmedian(rec.positions[:, i], axis=0) if rec.valid[:, i].any()
-                        else np.full(3, np.nan) for i in range(rec.n_coils)]).reshape(-1, 3)
-    return default_roles(rec.coils, med, require_tongue=False)
+    return default_roles(*coil_positions(collection), require_tongue=False)
 
 
 def detect_roles(rig: EMA_PG_rig, collection: bpy.types.Collection) -> dict[str, str]:
     """Fill the role table with :func:`detected_roles` (partial if the tongue coils are not all found)."""
-    scene = rig.id_data if isinstance(rig.id_data, bpy.types.Scene) else None
-    roles = detected_roles(collection, require_tongue=False, scene=scene) if recording_info(collection) else {}
+    roles = detected_roles(collection, require_tongue=False) if recording_info(collection) else {}
     set_roles(rig, roles)
     return roles
 
@@ -127,8 +122,7 @@ def spec_from_props(props: EMA_PG_rig, recording_collection: bpy.types.Collectio
     if not info:
         raise ValueError(f"{getattr(recording_collection, 'name', recording_collection)!r} is not an EMA recording")
     coils = [str(c) for c in info.get("coils", [])]
-    scene = props.id_data if isinstance(props.id_data, bpy.types.Scene) else None
-    roles = table_roles(props) or detected_roles(recording_collection, scene=scene)
+    roles = table_roles(props) or detected_roles(recording_collection)
     fields: dict[str, Any] = {
         "roles": roles,
         "references": _references(props, coils),

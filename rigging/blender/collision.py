@@ -188,12 +188,6 @@ def _project(mod: bpy.types.Modifier, *, negative: bool, positive: bool, limit: 
     mod.project_limit = limit
 
 
-def _recording_collection(rig) -> bpy.types.Collection | None:
-    for c in bpy.data.collections:
-        if rig.collection.name in c.children:
-            return c
-    return None
-
 
 def _bvh_nearest(md: MeshDistance, cache: bool = False):
     """``nearest(part, points)`` by mathutils' BVH tree (exact), for points within reach of the part.
@@ -272,7 +266,7 @@ def measure_penetration(rig, frames: Sequence[float] | np.ndarray | None = None,
 
     scene = bpy.context.scene
     if frames is None:
-        coll = _recording_collection(rig)
+        coll = getattr(rig, "recording_collection", None)
         if coll is None:
             raise ValueError("the rig is not inside a recording collection; pass frames")
         frames = sample_frames(coll)

@@ -46,7 +46,7 @@ from ..outputs.evaluate import (
 from .anim import goto_frame
 from .coils import find_coils, recording_info
 from .export import resolve_rig
-from .rig_read import recording_from_collection
+from .rig_read import recording_collection_of, rig_recording
 
 __all__ = ["MAX_SAMPLES", "OFFSET_PROP", "RESULT_PROP", "Tracking", "evaluate_rig", "sample_rig", "save_evaluation",
            "store_result"]
@@ -163,12 +163,6 @@ def _all_vertices(ob: bpy.types.Object, depsgraph: Any) -> np.ndarray:
     return buf.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
 
 
-def _recording_of(rig: Any) -> bpy.types.Collection:
-    for coll in bpy.data.collections:
-        if rig.collection.name in coll.children and recording_info(coll):
-            return coll
-    raise ValueError(f"rig {rig.collection.name!r} is not inside a recording collection")
-
 
 def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = None, jaw: bool = True,
                scene: bpy.types.Scene | None = None, penetration: bool = True) -> Tracking:
@@ -184,10 +178,10 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
     scene = scene or bpy.context.scene
     if scene != bpy.context.scene:
         raise ValueError("sample_rig works on the active scene")
-    coll = _recording_of(rig)
+    coll = recording_collection_of(rig)
     info = recording_info(coll)
     s = float(info.get("scale_m_per_mm", rig.scale))
-    rec, all_frames = recording_from_collection(coll, scene)
+    rec, all_frames = rig_recording(rig, scene)
     idx = _pick_samples(len(all_frames), frames)
     roles = {r: rig.spec.roles[r] for r in tongue_roles(rig.spec.roles)}  # a left-out coil too: it is measured
     with_jaw = jaw and rig.jaw_pivot is not None and rig.mandible is not None and "jaw" in rig.spec.roles
@@ -312,14 +306,15 @@ def _save_left_out(rig_or_collection: Any, json_path: Any, plot_path: Any, *, fr
     from .rig import build_rig
 
     rig = resolve_rig(rig_or_collection)
-    coll = _recording_of(rig)
+    coll = recording_collection_of(rig)
     spec = rig.spec
     role = role_key(leave_out, "leave_out")
     if spec.leave_out == role:
         return save_evaluation(rig, json_path, plot_path, frames=frames, jaw=jaw, store=False)
     left = dataclasses.replace(spec, leave_out=role)  # validated: a tongue role with a coil
+    rec, _ = rig_recording(rig)
     try:
-        result, tracking = _sample_and_write(build_rig(coll, left, meshes=meshes), json_path, plot_path, frames, jaw)
+        result, tracking = _sample_and_write(build_rig(coll, left, meshes=meshes, recording=rec), json_path, plot_path, frames, jaw)
     finally:
-        build_rig(coll, spec, meshes=meshes)  # the rig as it was
+        build_rig(coll, spec, meshes=meshes, recording=rec)  # the rig as it was
     return result, tracking

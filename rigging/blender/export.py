@@ -39,9 +39,8 @@ from ..outputs.glb import add_weights_animation
 from ..outputs.paths import check_output_path
 from ..outputs.trs_split import continuous_quaternions, split_shear
 from .anim import new_channels, write_fcurve
-from .coils import recording_info
 from .export_residual import add_residual_keys, extra_modifiers, residual_offsets, skin_weights
-from .rig_read import sample_frames
+from .rig_read import recording_collection_of, sample_frames
 
 __all__ = ["GLTF_OPTIONS", "check_glb_path", "export_frames", "export_gltf", "export_notes", "resolve_rig"]
 
@@ -77,22 +76,16 @@ def check_glb_path(path: str | os.PathLike) -> Path:
 
 
 # ----------------------------------------------------------------------------- Blender side
-def _recording_collection(rig: Any) -> bpy.types.Collection:
-    for coll in bpy.data.collections:
-        if rig.collection.name in coll.children and recording_info(coll):
-            return coll
-    raise ValueError(f"rig {rig.collection.name!r} is not inside a recording collection")
-
 
 def resolve_rig(rig_or_collection: Any) -> Any:
     """A :class:`.rig.Rig` from itself, its rig collection or its recording collection."""
-    from .rig import find_rig
+    from .rig import find_rig, recording_of
 
     if hasattr(rig_or_collection, "armature") and hasattr(rig_or_collection, "tongue"):
         return rig_or_collection
     coll = rig_or_collection
     if isinstance(coll, bpy.types.Collection) and "ema_rig_spec" in coll:
-        coll = next((c for c in bpy.data.collections if coll.name in c.children), None)
+        coll = recording_of(coll)
     rig = find_rig(coll) if isinstance(coll, bpy.types.Collection) else None
     if rig is None or rig.tongue is None or rig.armature is None:
         name = getattr(rig_or_collection, "name", rig_or_collection)
@@ -116,7 +109,7 @@ def export_frames(rig: Any, frame_step: float | None = None) -> np.ndarray:
     step = 1 if frame_step is None else int(frame_step)
     if step < 1 or (frame_step is not None and step != frame_step):
         raise ValueError(f"frame step must be a whole number >= 1, got {frame_step!r}")
-    frames = sample_frames(_recording_collection(rig))
+    frames = sample_frames(recording_collection_of(rig))
     if not len(frames):
         raise ValueError("the recording has no samples to export")
     first, last = math.ceil(frames[0] - 1e-6), max(math.ceil(frames[0] - 1e-6), math.floor(frames[-1] + 1e-6))

@@ -17,17 +17,11 @@ import bpy
 
 from ...ema_bvh.labels import LABEL_SUFFIXES, find_companion, read_labels
 from ..outputs.web_page import check_html_path, write_page
-from .coils import recording_collections, recording_info
+from .coils import recording_info
 from .export import export_gltf, resolve_rig
 
 __all__ = ["export_page"]
 
-
-def _recording_of(rig: Any) -> Any:
-    for coll in recording_collections():
-        if rig.collection.name in coll.children:
-            return coll
-    return None
 
 
 def export_page(rig: Any, out_path: str | os.PathLike, *, wav: str | os.PathLike | bool | None = None,
@@ -38,7 +32,7 @@ def export_page(rig: Any, out_path: str | os.PathLike, *, wav: str | os.PathLike
     first sample."""
     out = check_html_path(out_path)
     rig = resolve_rig(rig)
-    coll = _recording_of(rig)
+    coll = rig.recording_collection
     info = recording_info(coll)
     src = str(info.get("file", ""))
     if wav is None:

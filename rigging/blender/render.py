@@ -33,9 +33,9 @@ from ...ema_bvh.recording import Recording
 from ..geometry.head_frame import correct_for_rig
 from ..outputs.paths import check_output_path
 from ..plan.spec import RigSpec
-from .coils import add_recording, recording_collections, recording_info
+from .coils import add_recording, recording_info
 from .rig import Rig, build_rig
-from .rig_read import recording_from_collection
+from .rig_read import recording_collection_of, rig_recording
 from .scene import add_sound_strip, all_strips, editor_strips, new_scene, set_media_type
 
 __all__ = ["AA_MODES", "COLORS", "FRAMINGS", "ROLE_COLORS", "VIEWS", "RenderResult", "RenderSetup", "add_audio",
@@ -98,12 +98,6 @@ def set_fps(scene: bpy.types.Scene, fps: float) -> None:
     scene.render.fps, scene.render.fps_base = whole, whole / fps
 
 
-def _recording_of(rig: Rig) -> bpy.types.Collection:
-    for coll in recording_collections():
-        if rig.collection.name in coll.children:
-            return coll
-    raise ValueError(f"rig {rig.collection.name!r} is not inside a recording collection")
-
 
 def scene_points(scene: bpy.types.Scene, rig: Rig, samples: int = 16, frame: str = "all") -> np.ndarray:
     """World-space points ``(N, 3)`` to frame: every valid coil sample and the rig meshes' vertices at
@@ -111,7 +105,7 @@ def scene_points(scene: bpy.types.Scene, rig: Rig, samples: int = 16, frame: str
     """
     if frame not in FRAMINGS:
         raise ValueError(f"frame {frame!r}: expected one of {', '.join(FRAMINGS)}")
-    rec, _ = recording_from_collection(_recording_of(rig), scene)
+    rec, _ = rig_recording(rig, scene)
     keep = [i for i, c in enumerate(rec.coils) if frame == "all" or c not in rig.spec.references]
     pts = [rec.positions[:, keep][rec.valid[:, keep]] * rig.scale]
     meshes = [ob for ob in (rig.tongue, rig.mandible, rig.maxilla) if ob is not None]
@@ -266,7 +260,7 @@ def setup_render(scene: bpy.types.Scene, rig: Rig, *, view: str = "sagittal",
         raise ValueError(f"the scene runs at {rate:g} fps and its keys sit on those frames; "
                          f"build it at {fps:g} fps (set_fps before adding the recording)")
     w, h = _even(resolution)
-    coll = _recording_of(rig)
+    coll = recording_collection_of(rig)
     info = recording_info(coll)
     n = max(1, math.ceil(float(info.get("duration_s", 0.0)) * rate - 1e-6))
     scene.frame_end = scene.frame_start + n - 1
@@ -543,7 +537,7 @@ def render_recording(source: str | os.PathLike | Recording, out_path: str | os.P
     scene = scene if scene is not None else new_scene()
     set_fps(scene, fps)
     coll = add_recording(rec, scene=scene, name=stem)
-    rig = build_rig(coll, spec, scene=scene, meshes=meshes)
+    rig = build_rig(coll, spec, scene=scene, meshes=meshes, recording=rec)
     setup = setup_render(scene, rig, view=view, resolution=resolution, render_aa=render_aa, frame=frame,
                          composite=True if caption or rows else None)
     if wav is not None:

@@ -50,7 +50,14 @@ from ..plan.rig_plan import Mesh, RigPlan, plan_rig
 from ..plan.spec import RigSpec
 from . import parts
 from .anim import goto_frame, new_channels, write_fcurve
-from .coils import add_recording, find_coils, recording_info, rekey_recording, remove_collection_tree
+from .coils import (
+    add_recording,
+    find_coils,
+    recording_collections,
+    recording_info,
+    rekey_recording,
+    remove_collection_tree,
+)
 from .collision import add_collision
 from .rig_read import default_spec, recording_from_collection, sample_frames
 
@@ -82,11 +89,21 @@ class Rig:
     scale: float = 0.001  # Blender units per mm
     notes: list[str] = dataclasses.field(default_factory=list)
     head_correction: HeadCorrection | None = None  # what was done to the recording before rigging
+    recording_collection: bpy.types.Collection | None = None  # the recording collection the rig is in
+    #: The recording the rig was built from (head-corrected, as the coils hold it); None for a rig found in a
+    #: reopened .blend, whose recording :func:`.rig_read.rig_recording` reads back from the collection once.
+    recording: Recording | None = None
+    frames: np.ndarray | None = None  # scene frame of every sample of ``recording``
 
 
 def rig_collections(recording_collection: bpy.types.Collection) -> list[bpy.types.Collection]:
     """The rig collections (carrying ``ema_rig_spec``) inside a recording collection."""
     return [c for c in recording_collection.children if "ema_rig_spec" in c]
+
+
+def recording_of(rig_collection: bpy.types.Collection) -> bpy.types.Collection | None:
+    """The recording collection a rig collection sits in (None if it sits in none)."""
+    return next((c for c in recording_collections() if rig_collection.name in c.children), None)
 
 
 def remove_rig(recording_collection: bpy.types.Collection) -> int:
@@ -102,14 +119,19 @@ def _view_layer(scene: bpy.types.Scene) -> bpy.types.ViewLayer:
 
 
 def build_rig(recording_collection: bpy.types.Collection | Recording, spec: RigSpec | None = None, *,
-              scene: bpy.types.Scene | None = None, meshes: Mapping[str, Mesh] | None = None) -> Rig:
+              scene: bpy.types.Scene | None = None, meshes: Mapping[str, Mesh] | None = None,
+              recording: Recording | None = None) -> Rig:
     """Build (or rebuild) the rig of a recording collection, or of a Recording (added first).
 
     ``spec`` None: roles from the coils' ``ema_role`` properties, else detected
     from the coil names and positions.  ``meshes`` optionally gives parts as
     ``(vertices mm, faces)`` arrays (see :func:`..plan.rig_plan.plan_rig`); they are
-    not stored in the spec.  Raises ValueError (EmaFormatError for mesh files)
-    and leaves the scene unchanged on failure.
+    not stored in the spec.  ``recording``: the Recording the collection was made
+    from (:func:`.scene.build_scene` passes it), so it is not read back from the
+    F-curves; without it the collection's coils are read once
+    (:func:`.rig_read.recording_from_collection`: a reopened .blend, coils that
+    follow an armature).  Raises ValueError (EmaFormatError for mesh files) and
+    leaves the scene unchanged on failure.
     """
     scene = scene or bpy.context.scene
     if bpy.context.mode != "OBJECT" and bpy.context.active_object is not None:
@@ -128,7 +150,10 @@ def build_rig(recording_collection: bpy.types.Collection | Recording, spec: RigS
         info = recording_info(coll)
         if not info:
             raise ValueError(f"collection {coll.name!r} is not an EMA recording (no 'ema_recording')")
-        rec, frames = recording_from_collection(coll, scene, orientations=True)
+        if recording is not None:
+            rec, frames = recording, sample_frames(coll, recording, scene)
+        else:
+            rec, frames = recording_from_collection(coll, scene, orientations=True)
         spec = spec or default_spec(coll, rec)
         if info.get("head_corrected"):
             hc = HeadCorrection(False, message=str(info.get("head_correction") or "already head-corrected"))
@@ -159,6 +184,7 @@ def build_rig(recording_collection: bpy.types.Collection | Recording, spec: RigS
     for block, name in names:
         block.name = name
     rig.head_correction = hc
+    rig.recording_collection, rig.recording, rig.frames = coll, rec, np.asarray(frames, dtype=float)
     rig.collection["ema_head_correction"] = hc.message
     return rig
 
@@ -342,4 +368,5 @@ def find_rig(recording_collection: bpy.types.Collection) -> Rig | None:
                {o["ema_marker_coil"]: o for o in by_part.get("marker", [])}, spec, int(coll.get("ema_bind_frame", 0)),
                hinge, {o["ema_hook_role"]: o for o in by_part.get("hook", [])},
                float(coll.get("ema_bind_scene_frame", 0.0)), float(info.get("scale_m_per_mm", 0.001)),
-               str(coll.get("ema_rig_notes", "")).split("\n") if coll.get("ema_rig_notes") else [])
+               str(coll.get("ema_rig_notes", "")).split("\n") if coll.get("ema_rig_notes") else [],
+               recording_collection=recording_collection)

@@ -11,18 +11,19 @@ from ``matrix_world``.  World units are divided by the recording's
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import bpy
 import numpy as np
 
 from ...ema_bvh.recording import Recording
 from ..geometry import keys
-from ..geometry.roles import ROLES, TONGUE_ROLES, default_references, default_roles
+from ..geometry.roles import ROLES, TONGUE_ROLES, coil_medians, default_references, default_roles
 from ..plan.spec import RigSpec
 from .anim import object_fcurves
 from .coils import VALID_PROP, find_coils, recording_info
 
-__all__ = ["default_spec", "recording_from_collection", "sample_frames"]
+__all__ = ["coil_positions", "default_spec", "recording_collection_of", "recording_from_collection", "rig_recording", "sample_frames"]
 
 
 def _fcurve_keys(ob: bpy.types.Object, data_path: str, index: int = 0) -> np.ndarray | None:
@@ -150,22 +151,52 @@ def recording_from_collection(coll: bpy.types.Collection, scene: bpy.types.Scene
     return rec, frames
 
 
-def default_spec(coll: bpy.types.Collection, rec: Recording) -> RigSpec:
-    """A spec for a collection: roles from the coils' ``ema_role`` properties, else from names and positions."""
+def coil_positions(coll: bpy.types.Collection) -> tuple[list[str], np.ndarray]:
+    """``(coil names, median position (C, 3) mm)`` of a recording collection, for choosing roles.
+
+    From the ``median_mm`` the collection was made with; a collection without it
+    (coils that follow an armature, an older .blend) is read once.
+    """
+    info = recording_info(coll)
+    names = [c for c in info.get("coils", []) if c in find_coils(coll)]
+    stored = info.get("median_mm")
+    if names and stored is not None and len(stored) == len(info.get("coils", [])):
+        by_name = dict(zip(info["coils"], np.asarray(stored, dtype=float).reshape(-1, 3), strict=True))
+        return names, np.array([by_name[c] for c in names]).reshape(-1, 3)
+    rec, _ = recording_from_collection(coll)
+    return list(rec.coils), coil_medians(rec)
+
+
+def default_spec(coll: bpy.types.Collection, rec: Recording | None = None) -> RigSpec:
+    """A spec for a collection: roles from the coils' ``ema_role`` properties, else from names and positions
+    (of ``rec``, or the collection's stored medians: :func:`coil_positions`)."""
     roles = {}
     for c, ob in find_coils(coll).items():
         role = str(ob.get("ema_role", ""))
         if role in ROLES:
             roles[role] = c
+    coils, med = (list(rec.coils), coil_medians(rec)) if rec is not None else coil_positions(coll)
     if not all(r in roles for r in TONGUE_ROLES):
-        with np.errstate(all="ignore"):
-            med = np.array([np.nanmedian(rec.positions[:, i], axis=0) if rec.valid[:, i].any()
-                            else np.full(3, np.nan) for i in range(rec.n_coils)])
-        detected = default_roles(rec.coils, med, require_tongue=False)
+        detected = default_roles(coils, med, require_tongue=False)
         taken = set(roles.values())
         for r, c in detected.items():
             if r not in roles and c not in taken:
                 roles[r] = c
                 taken.add(c)
     name = str(recording_info(coll).get("name", coll.name))
-    return RigSpec(roles=roles, references=default_references(rec.coils), name=f"EMA {name}")
+    return RigSpec(roles=roles, references=default_references(coils), name=f"EMA {name}")
+
+
+def recording_collection_of(rig: Any) -> bpy.types.Collection:
+    """The recording collection a :class:`.rig.Rig` sits in; ValueError when it sits in none."""
+    if rig.recording_collection is None:
+        raise ValueError(f"rig {rig.collection.name!r} is not inside a recording collection")
+    return rig.recording_collection
+
+
+def rig_recording(rig: Any, scene: bpy.types.Scene | None = None) -> tuple[Recording, np.ndarray]:
+    """``(Recording, scene frame of every sample)`` of a rig: the one it was built from when it has it,
+    else read once from its recording collection (a reopened .blend) and kept on the rig."""
+    if rig.recording is None or rig.frames is None:
+        rig.recording, rig.frames = recording_from_collection(recording_collection_of(rig), scene)
+    return rig.recording, rig.frames

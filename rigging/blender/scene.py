@@ -116,7 +116,7 @@ def build_scene(rec: Recording, spec: RigSpec | None = None, *, name: str | None
     rec, hc = correct_for_rig(rec, spec.roles, spec.references, enabled=spec.head_correct)
     collection = add_recording(rec, scene=scene, name=name, set_frame_range=set_frame_range)
     try:
-        rig = build_rig(collection, spec, scene=scene)
+        rig = build_rig(collection, spec, scene=scene, recording=rec)
         rig.head_correction = hc
         return collection, rig
     except BaseException:

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from ...ema_bvh.recording import Recording
+from .roles import coil_medians
 
 __all__ = [
     "KEY_TYPE",
@@ -130,7 +131,8 @@ def recording_metadata(rec: Recording, name: str, roles: dict[str, str], scale: 
     time_start_s (time of scene frame ``frame_start``), coils, roles {coil: role},
     invalid_fraction (all samples), invalid_fraction_per_coil, never_valid,
     has_orientation, dimensions, scale_m_per_mm (Blender units per mm), source_units,
-    head_corrected (the processing log has a head correction), head_correction (what was done).
+    head_corrected (the processing log has a head correction), head_correction (what was done),
+    median_mm (each coil's :func:`.roles.coil_medians`, for choosing roles without reading the keys).
     """
     return {
         "name": name,
@@ -152,4 +154,5 @@ def recording_metadata(rec: Recording, name: str, roles: dict[str, str], scale: 
         "head_corrected": any(isinstance(st, dict) and st.get("step") == "head_correct"
                               for st in rec.meta.get("processing", [])),
         "head_correction": str(rec.meta.get("head_correction", "")),
+        "median_mm": [[float(v) for v in row] for row in coil_medians(rec)],
     }

@@ -18,8 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from ...ema_bvh.errors import EmaFormatError
+from ...ema_bvh.recording import Recording
 
 __all__ = [
+    "coil_medians",
     "ALL_TONGUE_ROLES",
     "MIN_TONGUE_COILS",
     "REFERENCE_PRESETS",
@@ -109,6 +111,16 @@ def _missing_tongue_error(found: Mapping[str, str], coils: Sequence[str]) -> Val
         f"Coils in the recording: {', '.join(coils) or '(none)'}. Give a role map, e.g. "
         f"'tongue_tip=<coil>,tongue_blade=<coil>,tongue_dorsum=<coil>,jaw=<coil>', or a preset "
         f"({', '.join(ROLE_PRESETS)})")
+
+
+def coil_medians(rec: Recording) -> np.ndarray:
+    """Each coil's median position over its valid samples ``(C, 3)`` mm; NaN for a coil never valid."""
+    out = np.full((rec.n_coils, 3), np.nan)
+    for i in range(rec.n_coils):
+        ok = rec.valid[:, i]
+        if ok.any():
+            out[i] = np.median(rec.positions[ok, i], axis=0)
+    return out
 
 
 def default_roles(coils: Sequence[str], positions: np.ndarray | None = None, *,

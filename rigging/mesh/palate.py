@@ -21,7 +21,7 @@ import numpy as np
 from ...ema_bvh.atomic import atomic_write
 from ...ema_bvh.errors import EmaFormatError
 from ...ema_bvh.recording import Recording
-from ..geometry.roles import ALL_TONGUE_ROLES, default_roles
+from ..geometry.roles import ALL_TONGUE_ROLES, coil_medians, default_roles
 
 __all__ = ["load_contour", "palate_contour", "resample_polyline", "save_contour", "upper_envelope", "upper_hull"]
 
@@ -84,9 +84,7 @@ def resample_polyline(points: np.ndarray, n_points: int) -> np.ndarray:
 
 def _tongue_coils(rec: Recording, coils: Sequence[str] | Mapping[str, str] | None) -> list[str]:
     if coils is None:
-        med = np.array([np.nanmedian(np.where(rec.valid[:, i, None], rec.positions[:, i], np.nan), axis=0)
-                        if rec.valid[:, i].any() else np.full(3, np.nan) for i in range(rec.n_coils)])
-        roles = default_roles(rec.coils, med)
+        roles = default_roles(rec.coils, coil_medians(rec))
         return [roles[r] for r in ALL_TONGUE_ROLES if r in roles]
     names = [coils[r] for r in ALL_TONGUE_ROLES if r in coils] if isinstance(coils, Mapping) else list(coils)
     if not names:

@@ -17,7 +17,14 @@ import numpy as np
 
 from ...ema_bvh.recording import Recording
 from ..geometry.axes import axes_matrix
-from ..geometry.roles import ALL_TONGUE_ROLES, ROLES, default_references, default_roles, role_key
+from ..geometry.roles import (
+    ALL_TONGUE_ROLES,
+    ROLES,
+    coil_medians,
+    default_references,
+    default_roles,
+    role_key,
+)
 
 __all__ = ["SPEC_VERSION", "RigSpec"]
 
@@ -156,11 +163,7 @@ class RigSpec:
         if unknown:
             raise TypeError(f"unknown RigSpec fields {unknown}")
         if "roles" not in overrides:
-            with np.errstate(all="ignore"):
-                masked = np.where(rec.valid[..., None], rec.positions, np.nan)
-                med = np.array([np.nanmedian(masked[:, c], axis=0) if rec.valid[:, c].any()
-                                else np.full(3, np.nan) for c in range(rec.n_coils)]).reshape(-1, 3)
-            overrides["roles"] = default_roles(rec.coils, med)
+            overrides["roles"] = default_roles(rec.coils, coil_medians(rec))
         overrides.setdefault("references", default_references(rec.coils))
         if "name" not in overrides:
             stem = rec.meta.get("name") or (Path(rec.meta["path"]).stem if rec.meta.get("path") else "")

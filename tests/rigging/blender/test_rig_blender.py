@@ -442,3 +442,42 @@ def test_blend_file_meshes_reads_world_space_and_leaves_nothing(bpy, tmp_path):
     with pytest.raises(ValueError, match=r"no object.*'Nope'"):
         blend_file_meshes(tmp_path / "model.blend", ["Plate", "Nope"])
     assert not bpy.data.objects and not bpy.data.meshes
+
+
+def test_the_recording_is_handed_over_once(bpy, br, synth3, monkeypatch):
+    """build_scene gives the Recording to build_rig: nothing reads it back from the F-curves, the Rig holds
+    it with its collection, and a rig found in the file later reads it once from the collection."""
+    from ema_rig.rigging.blender import rig_read
+    from ema_rig.rigging.blender.scene import build_scene
+
+    def no_read_back(*args, **kwargs):
+        raise AssertionError("the recording was read back from the collection")
+
+    monkeypatch.setattr(rig_read, "recording_from_collection", no_read_back)
+    monkeypatch.setattr(br, "recording_from_collection", no_read_back)
+    spec = RigSpec.from_recording(synth3, collision=False, head_correct=False)
+    coll, rig = build_scene(synth3, spec, name="handover")
+    assert rig.recording_collection is coll and rig.recording is synth3
+    rec, frames = rig_read.rig_recording(rig)
+    assert rec is synth3 and len(frames) == synth3.n_frames
+    monkeypatch.undo()
+    found = br.find_rig(coll)
+    assert found.recording is None and found.recording_collection is coll
+    back, frames_back = rig_read.rig_recording(found)
+    np.testing.assert_array_equal(frames_back, frames)
+    np.testing.assert_allclose(back.positions[back.valid], synth3.positions[synth3.valid], atol=1e-4)
+    assert rig_read.rig_recording(found)[0] is back  # read once, then kept on the rig
+
+
+def test_roles_come_from_the_stored_medians(bpy, br, synth3, monkeypatch):
+    """Choosing roles for a recording collection reads the medians it was made with, not its F-curves."""
+    from ema_rig.rigging.blender import rig_read
+    from ema_rig.rigging.blender.coils import add_recording
+    from ema_rig.rigging.geometry.roles import coil_medians
+
+    coll = add_recording(synth3, name="medians")
+    monkeypatch.setattr(rig_read, "recording_from_collection", lambda *a, **k: pytest.fail("F-curves read"))
+    names, med = rig_read.coil_positions(coll)
+    assert names == list(synth3.coils)
+    np.testing.assert_allclose(med, coil_medians(synth3))
+    assert rig_read.default_spec(coll).roles == RigSpec.from_recording(synth3).roles
