@@ -98,12 +98,12 @@ class EMA_OT_register_maxilla(bpy.types.Operator):
         return True
 
     def execute(self, context: bpy.types.Context) -> set[str]:
+        from ..rigging.blender.parts import object_mesh_mm
         from ..rigging.mesh.registration import (
             midsagittal_x,
             register_maxilla_to_palate_contour,
             turn_warning,
         )
-        from .rig_spec import object_mesh_mm
 
         scene = context.scene
         settings = scene.ema_rig

@@ -15,12 +15,12 @@ import bpy
 import numpy as np
 
 from ..rigging.blender.coils import recording_info
-from ..rigging.blender.parts import mesh_triangles
+from ..rigging.blender.parts import object_mesh_mm
 from ..rigging.geometry.roles import REFERENCE_PRESETS, default_references, default_roles
 from ..rigging.plan.spec import RigSpec
 from .props_rig import EMA_PG_mesh, EMA_PG_rig, set_roles, table_roles
 
-__all__ = ["detect_roles", "detected_roles", "mesh_arrays_from_props", "object_mesh_mm", "spec_from_props"]
+__all__ = ["detect_roles", "detected_roles", "mesh_arrays_from_props", "spec_from_props"]
 
 _UNITS = {"AUTO": None, "MM": "mm", "CM": "cm", "M": "m"}
 _PARTS = ("tongue", "maxilla", "mandible")
@@ -45,22 +45,6 @@ def detect_roles(rig: EMA_PG_rig, collection: bpy.types.Collection) -> dict[str,
     set_roles(rig, roles)
     return roles
 
-
-def object_mesh_mm(ob: bpy.types.Object, *, scale_m_per_mm: float = 0.001,
-                   depsgraph: bpy.types.Depsgraph | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``(vertices (V, 3) mm, triangles (T, 3))`` of ``ob``'s evaluated mesh in world space."""
-    if ob is None or ob.type != "MESH":
-        raise ValueError(f"expected a mesh object, got {getattr(ob, 'name', ob)!r}")
-    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
-    evaluated = ob.evaluated_get(depsgraph)
-    try:
-        co, tris = mesh_triangles(evaluated.to_mesh())
-        matrix = np.array(evaluated.matrix_world, dtype=np.float64)
-    finally:
-        evaluated.to_mesh_clear()
-    if not len(tris):
-        raise ValueError(f"mesh object {ob.name!r} has no faces")
-    return (co @ matrix[:3, :3].T + matrix[:3, 3]) / float(scale_m_per_mm), tris
 
 
 def _mesh_fields(part: str, mesh: EMA_PG_mesh) -> dict[str, Any]:

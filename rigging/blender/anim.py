@@ -17,7 +17,8 @@ import numpy as np
 
 from ..geometry import keys
 
-__all__ = ["LINEAR", "goto_frame", "has_slotted_actions", "new_channels", "object_fcurves", "write_fcurve"]
+__all__ = ["LINEAR", "evaluated_vertices", "fcurve_keys", "goto_frame", "has_slotted_actions", "new_channels",
+           "object_fcurves", "write_fcurve"]
 
 LINEAR = keys.INTERPOLATION["LINEAR"]
 _JITTER = keys.KEY_TYPE["JITTER"]
@@ -111,3 +112,31 @@ def write_fcurve(channels: Any, data_path: str, index: int, frames: np.ndarray, 
     if held is not None and held.any():
         points.foreach_set("type", np.where(held, _JITTER, 0).astype(np.uint8))
     return fc
+
+
+def fcurve_keys(ob: bpy.types.Object, data_path: str, index: int = 0) -> np.ndarray | None:
+    """Keys ``(K, 2)`` (frame, value) of one F-curve of ``ob``'s action (one bulk read), or None."""
+    bag = object_fcurves(ob)
+    if bag is None:
+        return None
+    fc = bag.fcurves.find(data_path, index=index)
+    if fc is None:
+        return None
+    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+    fc.keyframe_points.foreach_get("co", co)
+    return co.reshape(-1, 2).astype(np.float64)
+
+
+def evaluated_vertices(ob: bpy.types.Object, depsgraph: Any, *, relative_to: bpy.types.Object | None = None,
+                       buf: np.ndarray | None = None) -> np.ndarray:
+    """Vertex positions ``(V, 3)`` float64 of ``ob``'s evaluated mesh (after its modifiers) at the
+    current frame, in world space or in ``relative_to``'s local space; one bulk read into ``buf``
+    (float32, 3·V, reused when given)."""
+    ev = ob.evaluated_get(depsgraph)
+    pos = ev.data.attributes["position"].data
+    if buf is None or len(buf) != 3 * len(pos):
+        buf = np.empty(3 * len(pos), dtype=np.float32)
+    pos.foreach_get("vector", buf)
+    m = ev.matrix_world if relative_to is None else relative_to.matrix_world.inverted() @ ev.matrix_world
+    m = np.array(m, dtype=np.float64)
+    return buf.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]

@@ -43,7 +43,7 @@ from ..outputs.evaluate import (
     plot_tracking,
     write_json,
 )
-from .anim import goto_frame
+from .anim import evaluated_vertices, goto_frame
 from .coils import find_coils, recording_info
 from .export import resolve_rig
 from .rig_read import recording_collection_of, rig_recording
@@ -153,16 +153,6 @@ def _world(ob: bpy.types.Object) -> np.ndarray:
     return np.array(ob.matrix_world, dtype=np.float64)
 
 
-def _all_vertices(ob: bpy.types.Object, depsgraph: Any) -> np.ndarray:
-    """World positions ``(V, 3)`` of the evaluated mesh of ``ob``."""
-    ev = ob.evaluated_get(depsgraph)
-    me = ev.data
-    buf = np.empty(len(me.vertices) * 3, dtype=np.float32)
-    me.attributes["position"].data.foreach_get("vector", buf)
-    m = np.array(ev.matrix_world, dtype=np.float64)
-    return buf.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
-
-
 
 def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = None, jaw: bool = True,
                scene: bpy.types.Scene | None = None, penetration: bool = True) -> Tracking:
@@ -199,11 +189,11 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
     try:
         goto_frame(scene, rig.bind_scene_frame)
         bind = {r: _world(ob)[:3, 3] for r, ob in zip(order, coil_obs, strict=True)}
-        verts_bind = _all_vertices(tongue, depsgraph)
+        verts_bind = evaluated_vertices(tongue, depsgraph)
         near = nearest_vertices(verts_bind, {r: bind[r] for r in order if r != "jaw"})
         bind_vertex = {r: verts_bind[near[r]] / s for r in order if r != "jaw"}
         if with_jaw:
-            near.update(nearest_vertices(_all_vertices(mandible, depsgraph), {"jaw": bind["jaw"]}))
+            near.update(nearest_vertices(evaluated_vertices(mandible, depsgraph), {"jaw": bind["jaw"]}))
         jaw_local = np.array(mandible.data.vertices[near["jaw"]].co[:], dtype=np.float64) if with_jaw else None
         on_tongue = [r for r in order if r != "jaw"]
         tongue_idx = [near[r] for r in on_tongue]
@@ -217,11 +207,7 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
         for k, i in enumerate(idx):
             goto_frame(scene, float(all_frames[i]))
             coil_pos[k] = [ob.matrix_world.translation[:] for ob in coil_obs]
-            ev = tongue.evaluated_get(depsgraph)
-            m = np.array(ev.matrix_world)
-            verts = ev.data.vertices
-            local = np.array([verts[v].co[:] for v in tongue_idx], dtype=np.float64)
-            vert_pos[k, :len(tongue_idx)] = local @ m[:3, :3].T + m[:3, 3]
+            vert_pos[k, :len(tongue_idx)] = evaluated_vertices(tongue, depsgraph)[tongue_idx]
             if with_jaw:
                 mj = np.array(mandible.matrix_world)
                 vert_pos[k, -1] = mj[:3, :3] @ jaw_local + mj[:3, 3]

@@ -14,10 +14,11 @@ its own frame and 0 on every other (the weights are keyed in the .glb itself).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import bpy
 import numpy as np
+
+from .anim import evaluated_vertices
 
 __all__ = ["RESIDUAL_MM", "add_residual_keys", "extra_modifiers", "residual_offsets", "skin_weights"]
 
@@ -46,12 +47,6 @@ def skin_weights(ob: bpy.types.Object, bones: Sequence[str]) -> np.ndarray:
     return np.where(total > 1e-4, w / np.maximum(total, 1e-12), 0.0)
 
 
-def _world_positions(ob: bpy.types.Object, depsgraph: Any, buf: np.ndarray) -> np.ndarray:
-    ev = ob.evaluated_get(depsgraph)
-    ev.data.attributes["position"].data.foreach_get("vector", buf)
-    m = np.array(ev.matrix_world)
-    return buf.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
-
 
 def residual_offsets(live: bpy.types.Object, skinned: bpy.types.Object, scene: bpy.types.Scene,
                      frames: np.ndarray, deform: np.ndarray, weights: np.ndarray, scale: float,
@@ -72,7 +67,7 @@ def residual_offsets(live: bpy.types.Object, skinned: bpy.types.Object, scene: b
     for k, f in enumerate(frames):
         scene.frame_set(int(f))
         depsgraph = bpy.context.evaluated_depsgraph_get()
-        diff = _world_positions(live, depsgraph, buf) - _world_positions(skinned, depsgraph, buf)
+        diff = evaluated_vertices(live, depsgraph, buf=buf) - evaluated_vertices(skinned, depsgraph, buf=buf)
         moved = np.flatnonzero(np.linalg.norm(diff, axis=1) > RESIDUAL_MM * scale)
         if not len(moved):
             continue

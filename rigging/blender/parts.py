@@ -21,6 +21,7 @@ __all__ = [
     "mesh_triangles",
     "new_chain",
     "new_curve",
+    "object_mesh_mm",
     "new_empty",
     "new_mesh_object",
     "remove_ids",
@@ -304,3 +305,19 @@ def scale_free_parent_inverse(parent: bpy.types.Object) -> Matrix:
     s = parent.matrix_world.to_scale()
     return Matrix.Diagonal((1.0 / s[0] if s[0] else 1.0, 1.0 / s[1] if s[1] else 1.0,
                             1.0 / s[2] if s[2] else 1.0, 1.0))
+
+def object_mesh_mm(ob: bpy.types.Object, *, scale_m_per_mm: float = 0.001,
+                   depsgraph: bpy.types.Depsgraph | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices (V, 3) mm, triangles (T, 3))`` of ``ob``'s evaluated mesh in world space."""
+    if ob is None or ob.type != "MESH":
+        raise ValueError(f"expected a mesh object, got {getattr(ob, 'name', ob)!r}")
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    evaluated = ob.evaluated_get(depsgraph)
+    try:
+        co, tris = mesh_triangles(evaluated.to_mesh())
+        matrix = np.array(evaluated.matrix_world, dtype=np.float64)
+    finally:
+        evaluated.to_mesh_clear()
+    if not len(tris):
+        raise ValueError(f"mesh object {ob.name!r} has no faces")
+    return (co @ matrix[:3, :3].T + matrix[:3, 3]) / float(scale_m_per_mm), tris

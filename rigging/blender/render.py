@@ -33,6 +33,7 @@ from ...ema_bvh.recording import Recording
 from ..geometry.head_frame import correct_for_rig
 from ..outputs.paths import check_output_path
 from ..plan.spec import RigSpec
+from .anim import evaluated_vertices
 from .coils import add_recording, recording_info
 from .rig import Rig, build_rig
 from .rig_read import recording_collection_of, rig_recording
@@ -114,12 +115,7 @@ def scene_points(scene: bpy.types.Scene, rig: Rig, samples: int = 16, frame: str
         for f in np.unique(np.linspace(scene.frame_start, scene.frame_end, samples).round().astype(int)):
             scene.frame_set(int(f))
             graph = bpy.context.evaluated_depsgraph_get()
-            for ob in meshes:
-                ev = ob.evaluated_get(graph)
-                co = np.empty(3 * len(ev.data.vertices), dtype=np.float32)
-                ev.data.attributes["position"].data.foreach_get("vector", co)
-                m = np.array(ev.matrix_world)
-                pts.append(co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3])
+            pts.extend(evaluated_vertices(ob, graph) for ob in meshes)
     finally:
         scene.frame_set(old)
     allp = np.concatenate([p.reshape(-1, 3) for p in pts])

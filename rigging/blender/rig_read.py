@@ -20,27 +20,15 @@ from ...ema_bvh.recording import Recording
 from ..geometry import keys
 from ..geometry.roles import ROLES, TONGUE_ROLES, coil_medians, default_references, default_roles
 from ..plan.spec import RigSpec
-from .anim import object_fcurves
+from .anim import fcurve_keys
 from .coils import VALID_PROP, find_coils, recording_info
 
 __all__ = ["coil_positions", "default_spec", "recording_collection_of", "recording_from_collection", "rig_recording", "sample_frames"]
 
 
-def _fcurve_keys(ob: bpy.types.Object, data_path: str, index: int = 0) -> np.ndarray | None:
-    """Keys ``(K, 2)`` (frame, value) of one F-curve of ``ob``'s action, or None."""
-    bag = object_fcurves(ob)
-    if bag is None:
-        return None
-    fc = bag.fcurves.find(data_path, index=index)
-    if fc is None:
-        return None
-    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
-    fc.keyframe_points.foreach_get("co", co)
-    return co.reshape(-1, 2).astype(np.float64)
-
 
 def _keyed(ob: bpy.types.Object) -> bool:
-    return ob.parent is None and not len(ob.constraints) and _fcurve_keys(ob, "location", 0) is not None
+    return ob.parent is None and not len(ob.constraints) and fcurve_keys(ob, "location", 0) is not None
 
 
 def sample_frames(coll: bpy.types.Collection, rec: Recording | None = None,
@@ -52,7 +40,7 @@ def sample_frames(coll: bpy.types.Collection, rec: Recording | None = None,
     """
     for ob in find_coils(coll).values():
         if _keyed(ob):
-            return _fcurve_keys(ob, "location", 0)[:, 0]
+            return fcurve_keys(ob, "location", 0)[:, 0]
     scene = scene or bpy.context.scene
     if rec is None:
         return _stepping_frames(recording_info(coll), scene)
@@ -61,7 +49,7 @@ def sample_frames(coll: bpy.types.Collection, rec: Recording | None = None,
 
 
 def _valid_from_keys(ob: bpy.types.Object, frames: np.ndarray) -> np.ndarray:
-    k = _fcurve_keys(ob, f'["{VALID_PROP}"]', 0)
+    k = fcurve_keys(ob, f'["{VALID_PROP}"]', 0)
     if k is None:
         return np.ones(len(frames), bool)
     idx = np.searchsorted(k[:, 0], frames + 1e-4, side="right") - 1  # last change at or before each frame
@@ -80,7 +68,7 @@ def _stepping_frames(info: dict, scene: bpy.types.Scene) -> np.ndarray:
 
 def _axes_from_keys(ob: bpy.types.Object, n: int) -> np.ndarray | None:
     """Coil axes ``(n, 3)`` from the keyed swing quaternions (w, x, y; z = 0) of a coil, or None."""
-    cols = [_fcurve_keys(ob, "rotation_quaternion", a) for a in range(3)]
+    cols = [fcurve_keys(ob, "rotation_quaternion", a) for a in range(3)]
     if any(k is None or len(k) != n for k in cols):
         return None
     w, x, y = (k[:, 1] for k in cols)
@@ -104,13 +92,13 @@ def recording_from_collection(coll: bpy.types.Collection, scene: bpy.types.Scene
     s = float(info.get("scale_m_per_mm", 0.001))
     live = [c for c in names if not coil_obs[c].get("ema_never_valid", False)]
     if live and all(_keyed(coil_obs[c]) for c in live):
-        frames = _fcurve_keys(coil_obs[live[0]], "location", 0)[:, 0]
+        frames = fcurve_keys(coil_obs[live[0]], "location", 0)[:, 0]
         pos = np.full((len(frames), len(names), 3), np.nan)
         valid = np.zeros((len(frames), len(names)), bool)
         for i, c in enumerate(names):
             if c not in live:
                 continue
-            cols = [_fcurve_keys(coil_obs[c], "location", a) for a in range(3)]
+            cols = [fcurve_keys(coil_obs[c], "location", a) for a in range(3)]
             if any(len(k) != len(frames) for k in cols):
                 raise ValueError(f"coil {c!r} has {len(cols[0])} keys, expected {len(frames)}")
             pos[:, i] = np.column_stack([k[:, 1] for k in cols]) / s

@@ -25,9 +25,9 @@ def recording():
 
 
 def _keys(ob, data_path):
-    from ema_rig.rigging.blender.rig_read import _fcurve_keys
+    from ema_rig.rigging.blender.anim import fcurve_keys
 
-    return _fcurve_keys(ob, data_path)
+    return fcurve_keys(ob, data_path)
 
 
 def _rigged(bpy, rec):
