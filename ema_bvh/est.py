@@ -158,16 +158,22 @@ def read_est_track(path: str | os.PathLike) -> EstTrack:
     Missing files, folders and other non-regular files raise it too.  Memory
     stays within a small multiple of the file size and time is linear in it.
     """
+    return _read_track(path, records=False)
+
+
+def _read_track(path: str | os.PathLike, records: bool) -> EstTrack:
+    """:func:`read_est_track`; ``records=True`` leaves a binary track's values as the file's float32 records
+    (a read-only view, mapped from the file) for :func:`.layouts.est_to_recording` to convert in one pass."""
     spath = os.fspath(path)
     input_size(spath)  # a regular file, or EmaFormatError
     try:
         with open(spath, "rb") as fh:
-            return _read_open_track(fh, spath)
+            return _read_open_track(fh, spath, records)
     except OSError as exc:
         raise input_error(spath, exc) from None
 
 
-def _read_open_track(fh, spath: str) -> EstTrack:
+def _read_open_track(fh, spath: str, records: bool = False) -> EstTrack:
     size = os.fstat(fh.fileno()).st_size
     head = fh.read(MAX_HEADER + 1)
     header, offsets, end, n_lines = _parse_header(head, spath)
@@ -187,13 +193,18 @@ def _read_open_track(fh, spath: str) -> EstTrack:
         bo = header.get("ByteOrder")
         order = NATIVE if bo is None else ("<" if bo == "01" else ">")
         times, breaks, values, data_offset = _read_binary(fh, spath, size, end + 1, n_frames, n_channels,
-                                                          has_breaks, order)
+                                                          has_breaks, order, records)
     else:
         order = None
         fh.seek(end)
         times, breaks, values = _read_ascii(fh.read(), spath, n_lines, n_frames, n_channels, has_breaks)
-    return EstTrack(times=times, values=values, channels=channels, breaks=breaks, header=header,
-                    binary=binary, byte_order=order, header_offsets=offsets, data_offset=data_offset)
+    as_read = values
+    if values.dtype != np.float64:  # float32 records: EstTrack would convert them, the caller will
+        values = np.empty(values.shape)  # never touched, so never given memory
+    track = EstTrack(times=times, values=values, channels=channels, breaks=breaks, header=header,
+                     binary=binary, byte_order=order, header_offsets=offsets, data_offset=data_offset)
+    track.values = as_read
+    return track
 
 
 def _byte_at(fh, offset: int) -> bytes:
@@ -202,8 +213,12 @@ def _byte_at(fh, offset: int) -> bytes:
 
 
 def _read_binary(fh, path: str, size: int, start: int, n_frames: int, n_channels: int,
-                 has_breaks: bool, order: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """float32 records (time, [flag], channels) and where they start; the payload size must match exactly."""
+                 has_breaks: bool, order: str, records: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """float32 records (time, [flag], channels) and where they start; the payload size must match exactly.
+
+    Values are float64, or with ``records`` the float32 columns of the records
+    themselves (a view of the mapped file, which stays mapped while it is used).
+    """
     n_flag = int(has_breaks)
     stride = 1 + n_flag + n_channels
     record = 4 * stride
@@ -243,6 +258,8 @@ def _read_binary(fh, path: str, size: int, start: int, n_frames: int, n_channels
     raw = raw.reshape(n_frames, stride)
     times = raw[:, 0].astype(np.float64)
     breaks = raw[:, 1] == 0 if has_breaks else np.zeros(n_frames, dtype=bool)
+    if records:
+        return times, breaks, raw[:, 1 + n_flag:], start  # the view keeps the mapping; it closes with the view
     values = raw[:, 1 + n_flag:].astype(np.float64)
     del raw
     if mm is not None:
@@ -429,5 +446,5 @@ def read_est(path: str | os.PathLike, layout: str | os.PathLike | Layout | None 
     """Read an EST file straight into a Recording (see :func:`.layouts.est_to_recording`)."""
     from .layouts import est_to_recording
 
-    return est_to_recording(read_est_track(path), layout=layout, units=units, path=path,
+    return est_to_recording(_read_track(path, records=True), layout=layout, units=units, path=path,
                             sample_rate=sample_rate)

@@ -38,7 +38,7 @@ import numpy as np
 from .axes import CARSTENS_TO_CANONICAL, MOCHA_TO_CANONICAL, phi_theta_to_axis
 from .errors import EmaFormatError
 from .est import EstTrack
-from .recording import Recording
+from .recording import Recording, finite_rows
 
 __all__ = ["PRESETS", "CoilSpec", "Layout", "detect_layout", "est_to_recording", "recording_to_columns",
            "unit_scale"]
@@ -342,6 +342,10 @@ def _units_from_spread(positions: np.ndarray) -> str:
     return "cm" if float(np.median(values)) < 20.0 else "mm"
 
 
+#: numbers per block of :func:`_gather_blocks` (a block of positions and axes stays in the CPU cache)
+_BLOCK_VALUES = 1 << 16
+
+
 def _gather(values: np.ndarray, columns: np.ndarray, fill: float) -> np.ndarray:
     """``values[:, columns]`` (columns (C,) or (C, k)) as a new array, ``fill`` where a column index is -1."""
     out = values.take(np.maximum(columns, 0).ravel(), axis=1).reshape(values.shape[0], *columns.shape)
@@ -351,8 +355,43 @@ def _gather(values: np.ndarray, columns: np.ndarray, fill: float) -> np.ndarray:
     return out
 
 
+def _strided_view(values: np.ndarray, columns: np.ndarray) -> np.ndarray | None:
+    """Read-only ``values[:, columns]`` (columns (C, k)) as a view when the columns step evenly over coils and
+    components (``base + i * coil_step + j * component_step``, e.g. ``T1_px T1_py T1_pz T1_ox …``), else None."""
+    n_coils, k = columns.shape
+    if columns.size == 0 or (columns < 0).any():
+        return None
+    base = int(columns[0, 0])
+    coil_step = int(columns[1, 0]) - base if n_coils > 1 else 0
+    comp_step = int(columns[0, 1]) - base if k > 1 else 0
+    if not np.array_equal(columns, base + coil_step * np.arange(n_coils)[:, None] + comp_step * np.arange(k)):
+        return None
+    item = values.strides[1]
+    return np.lib.stride_tricks.as_strided(values[:, base:], shape=(values.shape[0], n_coils, k),
+                                           strides=(values.strides[0], coil_step * item, comp_step * item),
+                                           writeable=False)
+
+
+class _Columns:
+    """Copies ``values[lo:hi, columns]`` into float64 blocks: a strided view where the columns allow, else take."""
+
+    def __init__(self, values: np.ndarray, columns: np.ndarray, fill: float) -> None:
+        self.values, self.columns, self.fill = values, columns, fill
+        self.view = _strided_view(values, columns)
+        self.flat = np.maximum(columns, 0).ravel()
+        self.missing = columns < 0 if (columns < 0).any() else None
+
+    def copy_into(self, out: np.ndarray, lo: int, hi: int) -> None:
+        if self.view is not None:
+            out[...] = self.view[lo:hi]
+            return
+        out[...] = self.values[lo:hi].take(self.flat, axis=1).reshape(out.shape)
+        if self.missing is not None:
+            out[:, self.missing] = self.fill
+
+
 def _unit_rows(v: np.ndarray) -> np.ndarray:
-    """``v`` (..., 3) scaled in place to unit length; zero or non-finite rows become NaN."""
+    """``v`` (..., 3) scaled in place to unit length; zero or non-finite rows become NaN; returns those rows."""
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     norm = x * x
     norm += y * y
@@ -363,7 +402,56 @@ def _unit_rows(v: np.ndarray) -> np.ndarray:
     bad = ~(norm > 0) | ~np.isfinite(norm)
     if bad.any():
         v[bad] = np.nan
-    return v
+    return bad
+
+
+def _gather_blocks(values: np.ndarray, pos_cols: np.ndarray, factor: np.ndarray, ori_cols: np.ndarray | None,
+                   angle_cols: np.ndarray, perm: np.ndarray, sign: np.ndarray, extra_cols: dict[str, np.ndarray],
+                   valid: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, dict[str, np.ndarray]]:
+    """Positions ``values[:, pos_cols] * factor`` (file z = 0 where a column is -1), unit axes (``ori_cols``
+    times ``sign``, or from phi/theta ``angle_cols``), extras, all float64 (F, C, …) and new; ``valid`` cleared
+    in place where a position or an axis is not finite.
+
+    One pass over the frames in blocks: each block of the track (any float
+    dtype, e.g. the float32 records of a binary file) is converted, scaled,
+    normalised and checked while it is in the CPU cache, so ``valid`` holds what
+    the Recording constructor would find again (an axis is finite after
+    scaling exactly when its norm was finite and positive).
+    """
+    n_frames, n_coils = valid.shape
+    positions = np.empty((n_frames, n_coils, 3))
+    pos = _Columns(values, pos_cols, 0.0)
+    factor = None if np.all(factor == 1.0) else factor
+    orientations = ori = None
+    flip = (sign < 0).any()
+    by_angles = np.flatnonzero(angle_cols[:, 0] >= 0)
+    if ori_cols is not None:
+        orientations = np.empty((n_frames, n_coils, 3))
+        ori = _Columns(values, ori_cols, np.nan)
+    extras = {k: np.empty((n_frames, n_coils)) for k in extra_cols}
+    extra = {k: _Columns(values, cols[:, None], np.nan) for k, cols in extra_cols.items()}
+    step = max(1, _BLOCK_VALUES // max(1, 3 * n_coils))
+    for lo in range(0, n_frames, step):
+        hi = min(lo + step, n_frames)
+        p = positions[lo:hi]
+        pos.copy_into(p, lo, hi)
+        if factor is not None:
+            p *= factor
+        ok = finite_rows(p)
+        if ori is not None:
+            o = orientations[lo:hi]
+            ori.copy_into(o, lo, hi)
+            if flip:
+                o *= sign
+            if by_angles.size:
+                block = values[lo:hi]
+                axes_ = phi_theta_to_axis(block[:, angle_cols[by_angles, 0]], block[:, angle_cols[by_angles, 1]])
+                o[:, by_angles] = axes_[..., perm] * sign
+            ok &= ~_unit_rows(o)
+        valid[lo:hi] &= ok
+        for k, col in extra.items():
+            col.copy_into(extras[k][lo:hi, :, None], lo, hi)
+    return positions, orientations, extras
 
 
 def _channel_list_offset(track: EstTrack) -> int | None:
@@ -433,19 +521,8 @@ def _est_to_recording(track: EstTrack, layout: str | os.PathLike | Layout | None
             angle_cols[c] = [col(spec.angles[0], coil, "phi"), col(spec.angles[1], coil, "theta")]
         for key, ch in spec.extra:
             extra_cols[key][c] = col(ch, coil, f"extra {key!r}")
-    file_pos = _gather(track.values, pos_cols[:, perm], fill=0.0)  # canonical order; a 2-D coil has file z = 0
-    orientations = None
-    if all(has_ori):
-        orientations = _gather(track.values, ori_cols[:, perm], fill=np.nan)
-        if (sign < 0).any():
-            orientations *= sign
-        by_angles = np.flatnonzero(angle_cols[:, 0] >= 0)
-        if by_angles.size:
-            axes_ = phi_theta_to_axis(track.values[:, angle_cols[by_angles, 0]],
-                                      track.values[:, angle_cols[by_angles, 1]])
-            orientations[:, by_angles] = axes_[..., perm] * sign
-        _unit_rows(orientations)
-    extra = {k: _gather(track.values, cols, fill=np.nan) for k, cols in extra_cols.items()}
+    pos_cols, ori_cols = pos_cols[:, perm], ori_cols[:, perm]  # canonical order; a 2-D coil has file z = 0
+    values = track.values
     n = track.n_frames
 
     unit, unit_from = next((u, f) for u, f in ((units, "argument"), (lay.units, "layout"),
@@ -453,14 +530,16 @@ def _est_to_recording(track: EstTrack, layout: str | os.PathLike | Layout | None
                                                (lay.default_units, "preset")) if u is not None)
     if unit_from == "preset" and lay.name == "mngu0":
         # formats.md 2.1: sources disagree on mngu0's unit; decide from the data range.
-        unit, unit_from = _units_from_spread(file_pos), "data range"  # distances: the axis order does not matter
+        # distances: the axis order does not matter; the rows _units_from_spread samples
+        sample = _gather(values[:: max(1, values.shape[0] // 200)], pos_cols, fill=0.0).astype(np.float64)
+        unit, unit_from = _units_from_spread(sample), "data range"
     try:
         scale = unit_scale(unit)
     except ValueError as exc:
         raise EmaFormatError(path if unit_from == "header" else where, str(exc)) from None
-    positions = file_pos
-    positions *= sign * scale
-    valid = np.repeat(~track.breaks[:, None], len(names), axis=1)  # Recording adds: positions finite
+    valid = np.repeat(~track.breaks[:, None], len(names), axis=1)  # and, below: position and axis finite
+    positions, orientations, extra = _gather_blocks(values, pos_cols, sign * scale, ori_cols if all(has_ori)
+                                                    else None, angle_cols, perm, sign, extra_cols, valid)
     if n > 1 and not np.all(np.diff(track.times) > 0):
         bad = int(np.argmin(np.diff(track.times) > 0)) + 1
         record = 4 * (1 + int("BreaksPresent" in track.header) + track.values.shape[1])
@@ -475,8 +554,9 @@ def _est_to_recording(track: EstTrack, layout: str | os.PathLike | Layout | None
     if path is not None:
         meta["path"] = os.fspath(path)
     try:
-        return Recording(coils=tuple(names), times=track.times, positions=positions, orientations=orientations,
-                         valid=valid, sample_rate=rate, source="est", meta=meta)
+        return Recording._from_reader(coils=tuple(names), times=np.asarray(track.times, dtype=np.float64),
+                                      positions=positions, orientations=orientations, valid=valid,
+                                      sample_rate=rate, source="est", meta=meta)
     except ValueError as exc:
         raise EmaFormatError(path, str(exc)) from None
 

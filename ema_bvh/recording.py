@@ -56,6 +56,30 @@ class Recording:
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        self._check(finite=True)
+
+    @classmethod
+    def _from_reader(cls, **fields: Any) -> Recording:
+        """The Recording the constructor builds, for a reader whose ``valid`` already excludes every sample
+        with a non-finite position or axis (float64 arrays of the right shapes): the other checks run, the two
+        passes over the arrays that would find the same samples again do not.
+        """
+        rec = cls.__new__(cls)
+        for f in dataclasses.fields(cls):
+            if f.name in fields:
+                setattr(rec, f.name, fields.pop(f.name))
+            elif f.default is not dataclasses.MISSING:
+                setattr(rec, f.name, f.default)
+            elif f.default_factory is not dataclasses.MISSING:
+                setattr(rec, f.name, f.default_factory())
+            else:
+                raise TypeError(f"Recording field {f.name!r} is required")
+        if fields:
+            raise TypeError(f"unknown Recording fields {sorted(fields)}")
+        rec._check(finite=False)
+        return rec
+
+    def _check(self, finite: bool) -> None:
         self.coils = tuple(str(c) for c in self.coils)
         if len(set(self.coils)) != len(self.coils):
             dupes = sorted(c for c, k in Counter(self.coils).items() if k > 1)
@@ -88,9 +112,10 @@ class Recording:
             raise ValueError(f"valid must have shape (F, C) = ({n_frames}, {n_coils}), got {valid.shape}")
         if valid.dtype != np.bool_:
             raise ValueError(f"valid must be a boolean array, got dtype {valid.dtype}")
-        valid = valid & finite_rows(positions)
-        if orientations is not None:
-            valid &= finite_rows(orientations)
+        if finite:
+            valid = valid & finite_rows(positions)
+            if orientations is not None:
+                valid &= finite_rows(orientations)
 
         rate = float(self.sample_rate)
         if not np.isfinite(rate) or rate <= 0:

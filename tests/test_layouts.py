@@ -250,3 +250,86 @@ def test_artk_real_recording(shared_data):
     np.testing.assert_allclose(np.linalg.norm(rec.orientations, axis=-1), 1.0, atol=1e-12)
     np.testing.assert_allclose(rec.position("Ch2")[0], [9, -8, 10])  # Carstens (8, 9, 10) → canonical
     np.testing.assert_array_equal(rec.extra["rms"][:, 0], 6 + 84 * np.arange(10))
+
+
+# ------------------------------------------------- block-wise mapping (issue 16)
+def _same(a, b):
+    assert (a is None) == (b is None)
+    if a is not None:
+        assert a.dtype == b.dtype and a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
+
+
+def _assert_same_recording(a: Recording, b: Recording):
+    assert a.coils == b.coils and a.sample_rate == b.sample_rate and a.meta.keys() - {"name"} == b.meta.keys() - {"name"}
+    for name in ("times", "positions", "orientations", "valid"):
+        _same(getattr(a, name), getattr(b, name))
+    assert a.extra.keys() == b.extra.keys()
+    for key in a.extra:
+        _same(a.extra[key], b.extra[key])
+
+
+def _awkward_track(n_frames=50, seed=3):
+    """Coils with NaN, zero and huge axes, breaks, extras, and one coil whose channels are out of order."""
+    rng = np.random.default_rng(seed)
+    chans = [f"c{c}_{k}" for c in range(3) for k in ("px", "py", "pz", "ox", "oy", "oz", "rms")]
+    chans += ["d_oz", "d_px", "d_oy", "d_pz", "d_ox", "d_py"]
+    vals = rng.normal(0, 30, (n_frames, len(chans)))
+    vals[5, 0] = np.nan
+    vals[7, 3:6] = 0.0  # zero-length axis
+    vals[9, 10] = np.inf
+    vals[11, 17:20] = 1e200  # the norm overflows
+    breaks = np.zeros(n_frames, bool)
+    breaks[13] = True
+    return track(chans, vals, breaks=breaks, header={"units": "cm"})
+
+
+@pytest.mark.parametrize("layout", [None, Layout(name="flip", coils={"a": Layout.from_dict(
+    {"coils": {"a": {"position": ["c0_px", "c0_py", "c0_pz"], "orientation": ["d_ox", "d_oy", "d_oz"],
+                     "extra": {"rms": "c2_rms"}}}}).coils["a"]}, axes=("y", "-x", "z"))])
+@pytest.mark.filterwarnings("ignore:overflow")
+def test_block_mapping_matches_one_block_and_the_constructor(monkeypatch, layout):
+    import ema_rig.ema_bvh.layouts as layouts
+
+    t = _awkward_track()
+    whole = est_to_recording(t, layout=layout)
+    monkeypatch.setattr(layouts, "_BLOCK_VALUES", 7)  # blocks of 2 frames or fewer, a ragged last one
+    blocks = est_to_recording(t, layout=layout)
+    _assert_same_recording(whole, blocks)
+    checked = Recording(coils=blocks.coils, times=blocks.times, positions=blocks.positions,
+                        orientations=blocks.orientations, valid=~np.repeat(t.breaks[:, None], len(blocks.coils), 1),
+                        sample_rate=blocks.sample_rate)
+    _same(blocks.valid, checked.valid)  # the reader's validity is what the constructor finds
+    assert not blocks.valid[13].any() and (layout is not None or not blocks.valid[7].all())
+
+
+@pytest.mark.filterwarnings("ignore:overflow")
+def test_reference_mapping_by_hand():
+    t = _awkward_track()
+    rec = est_to_recording(t)
+    c = list(t.channels)
+    d = rec.index("d")
+    np.testing.assert_array_equal(rec.positions[:, d], 10.0 * t.values[:, [c.index(f"d_p{k}") for k in "xyz"]])
+    axis = t.values[:, [c.index(f"d_o{k}") for k in "xyz"]]
+    np.testing.assert_allclose(rec.orientations[:, d], axis / np.linalg.norm(axis, axis=1, keepdims=True))
+    np.testing.assert_array_equal(rec.extra["rms"][:, 1], t.values[:, c.index("c1_rms")])
+    assert np.isnan(rec.orientations[7, 0]).all() and np.isnan(rec.orientations[11, 2]).all()
+
+
+@pytest.mark.parametrize("order", ["<", ">"])
+def test_float32_records_read_like_the_float64_track(tmp_path, order):
+    from ema_rig.ema_bvh import read_recording
+
+    rec = recording(n_frames=40, n_coils=3)
+    path = tmp_path / "r.ema"
+    write_est(rec, path, byte_order=order)
+    direct = read_recording(path)
+    _assert_same_recording(est_to_recording(read_est_track(path), path=path), direct)
+    assert read_est(path).positions.flags.c_contiguous and direct.positions.flags.owndata
+
+
+def test_float32_records_of_real_files(shared_data):
+    from ema_rig.ema_bvh import read_recording
+
+    for path in (shared_data / "mocha").glob("*.ema"):
+        _assert_same_recording(est_to_recording(read_est_track(path), path=path), read_recording(path))
