@@ -489,3 +489,32 @@ def test_bvhio_reads_single_root_layout(tmp_path):
         bvhio.readAsBvh(str(multi))
     except Exception:
         pass
+
+
+# ------------------------------------------- malformed MOTION rows (issue 16)
+def _motion_file(tmp_path, rows: bytes, frames: int = 2):
+    text = (b"HIERARCHY\nROOT a\n{\n  OFFSET 0 0 0\n  CHANNELS 3 Xposition Yposition Zposition\n"
+            b"  End Site\n  {\n    OFFSET 0 1 0\n  }\n}\nMOTION\nFrames: %d\nFrame Time: 0.005\n" % frames)
+    path = tmp_path / "m.bvh"
+    path.write_bytes(text + rows)
+    return path
+
+
+@pytest.mark.parametrize(("rows", "match", "line"), [
+    (b"1 2 3\n4 5\n", r"motion row 2 has 2 values", 15),
+    (b"1 2 3 4\n5 6\n", r"motion row 1 has 4 values", 14),
+    (b"1 2 3\n4 5 6 7\n", r"motion row 2 has 4 values", 15),
+    (b"1 2 3\r\n4 5", r"motion row 2 has 2 values", 15),
+    (b"1 2 3\n", r"truncated motion data", None),
+    (b"1 2 3\n4 5 6\n7 8 9\n", r"more motion rows", 16),
+    (b"1 2 3\n4 x 6\n", r"not a number", 15),
+    (b"1 2 3\n4 1-2 6\n", r"not a number", 15),
+    (b"1 2 3\r4 5 6\r", r"motion row 1 has 6 values", 14),
+])
+def test_bad_motion_rows_are_one_line_errors(tmp_path, rows, match, line):
+    path = _motion_file(tmp_path, rows)
+    with pytest.raises(EmaFormatError, match=match) as info:
+        read_bvh(path, up="z")
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+    if line is not None:
+        assert info.value.line == line
