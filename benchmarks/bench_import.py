@@ -2,14 +2,21 @@
 
 Run: ``python benchmarks/bench_import.py [--coils 10] [--frames 20000]``.  Both
 paths run in one process on the same file, each on a fresh empty scene; ours
-includes parsing the text.  Target: ours at least 20× faster.
+includes parsing the text.  Target: ours at least 20× faster.  Memory of ours
+(``--memory`` skips Blender's importer): the Python-side peak by tracemalloc and
+the growth of the process's peak RSS (``resource.getrusage``, which also counts
+Blender's own key storage), each against the size of the keyed data (every
+keyframe's co and two handles, 3 × 2 float32).  Target: peak <= 4× the keyed
+data at 200,000 frames.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import tempfile
 import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -43,10 +50,41 @@ def write_bvh_file(rec: Recording, path: Path) -> None:
     write_bvh(rec, path)
 
 
+def keyed_bytes(collection) -> int:
+    """Bytes of keyed data under ``collection``: per keyframe co, handle_left, handle_right (2 float32 each)."""
+    from ema_rig.rigging.blender_anim import object_fcurves
+
+    n = 0
+    for ob in collection.objects:
+        bag = object_fcurves(ob)
+        n += sum(len(fc.keyframe_points) for fc in bag.fcurves) if bag is not None else 0
+    return n * 3 * 2 * 4
+
+
+def memory(path: Path, n_frames: int, read_bvh, add_recording) -> None:
+    """Peak memory of read_bvh + add_recording against the keyed data's size (printed)."""
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    coll = add_recording(read_bvh(path), name="bench")
+    secs = time.perf_counter() - t0
+    traced = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - rss0
+    keyed = keyed_bytes(coll)
+    print(f"{n_frames} frames: read_bvh + add_recording {secs:.2f} s (under tracemalloc); keyed data "
+          f"{keyed / 2**20:.1f} MiB; Python peak {traced / 2**20:.1f} MiB ({traced / keyed:.2f}x); "
+          f"peak RSS growth {rss / 2**20:.1f} MiB ({rss / keyed:.2f}x; target <= 4x)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--coils", type=int, default=10)
     parser.add_argument("--frames", type=int, default=20000)
+    parser.add_argument("--memory", action="store_true", help="only ours, with tracemalloc and RSS")
     args = parser.parse_args()
 
     import bpy
@@ -60,6 +98,9 @@ def main() -> None:
         write_bvh_file(rec, path)
         size_mb = path.stat().st_size / 1e6
 
+        if args.memory:
+            memory(path, args.frames, read_bvh, add_recording)
+            return
         bpy.ops.wm.read_homefile(use_empty=True)
         t0 = time.perf_counter()
         bpy.ops.import_anim.bvh(filepath=str(path), target="ARMATURE", global_scale=0.001,
