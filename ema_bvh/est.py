@@ -152,18 +152,15 @@ def _channel_names(header: dict[str, str], offsets: dict[str, int], n_channels: 
     return tuple(names.get(i, f"ch{i}") for i in range(n_channels))
 
 
-def read_est_track(path: str | os.PathLike) -> EstTrack:
+def read_est_track(path: str | os.PathLike, *, records: bool = False) -> EstTrack:
     """Read a binary or ASCII EST track; any malformed input raises :class:`EmaFormatError`.
 
     Missing files, folders and other non-regular files raise it too.  Memory
     stays within a small multiple of the file size and time is linear in it.
+    ``records=True`` leaves a binary track's values as the file's float32 records
+    (a read-only view, mapped from the file) for :func:`.layouts.est_to_recording`
+    to convert in one pass.
     """
-    return _read_track(path, records=False)
-
-
-def _read_track(path: str | os.PathLike, records: bool) -> EstTrack:
-    """:func:`read_est_track`; ``records=True`` leaves a binary track's values as the file's float32 records
-    (a read-only view, mapped from the file) for :func:`.layouts.est_to_recording` to convert in one pass."""
     spath = os.fspath(path)
     input_size(spath)  # a regular file, or EmaFormatError
     try:
@@ -446,5 +443,5 @@ def read_est(path: str | os.PathLike, layout: str | os.PathLike | Layout | None 
     """Read an EST file straight into a Recording (see :func:`.layouts.est_to_recording`)."""
     from .layouts import est_to_recording
 
-    return est_to_recording(_read_track(path, records=True), layout=layout, units=units, path=path,
+    return est_to_recording(read_est_track(path, records=True), layout=layout, units=units, path=path,
                             sample_rate=sample_rate)

@@ -554,7 +554,7 @@ def _est_to_recording(track: EstTrack, layout: str | os.PathLike | Layout | None
     if path is not None:
         meta["path"] = os.fspath(path)
     try:
-        return Recording._from_reader(coils=tuple(names), times=np.asarray(track.times, dtype=np.float64),
+        return Recording.from_checked_arrays(coils=tuple(names), times=np.asarray(track.times, dtype=np.float64),
                                       positions=positions, orientations=orientations, valid=valid,
                                       sample_rate=rate, source="est", meta=meta)
     except ValueError as exc:

@@ -157,10 +157,10 @@ def read_recording(
         raise EmaFormatError(p, f"unknown unit {units!r}; expected one of {sorted(UNIT_MM)}")
 
     if fmt == "est":
-        from .est import _read_track
+        from .est import read_est_track
         from .layouts import est_to_recording
 
-        track = _read_track(p, records=True)  # float32 records, converted once by the layout mapping
+        track = read_est_track(p, records=True)  # float32 records, converted once by the layout mapping
         rec = est_to_recording(track, layout=layout, units=units, path=p, **options)
         rec.meta.setdefault("name", p.stem)
         return rec

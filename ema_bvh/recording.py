@@ -59,7 +59,7 @@ class Recording:
         self._check(finite=True)
 
     @classmethod
-    def _from_reader(cls, **fields: Any) -> Recording:
+    def from_checked_arrays(cls, **fields: Any) -> Recording:
         """The Recording the constructor builds, for a reader whose ``valid`` already excludes every sample
         with a non-finite position or axis (float64 arrays of the right shapes): the other checks run, the two
         passes over the arrays that would find the same samples again do not.
