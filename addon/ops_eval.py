@@ -12,11 +12,10 @@ from pathlib import Path
 import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
+from ..ema_bvh.errors import SettingsError
 from .props import active_recording, poll_recording, report_failure
 
 #: What a failed evaluation, export or label import may raise.
-_ERRORS = (ValueError, OSError, RuntimeError, KeyError)
-
 
 
 def _rig_collection(context: bpy.types.Context) -> bpy.types.Collection | None:
@@ -68,7 +67,7 @@ class _SaveFile:
         """The absolute path to write, with the operator's extension."""
         path = self.filepath or _beside_blend(context, self._suffix)
         if not path:
-            raise ValueError("choose a file or save the .blend first (files go next to it)")
+            raise SettingsError("choose a file or save the .blend first (files go next to it)")
         path, ext = Path(bpy.path.abspath(path)), Path(self._suffix).suffix
         return path if path.suffix.lower() == ext else path.with_suffix(ext)
 
@@ -114,7 +113,7 @@ class EMA_OT_evaluate_rig(_SaveFile, bpy.types.Operator):
                 meshes = mesh_arrays_from_props(context.scene.ema_rig.rig, active_recording(context.scene))
             result, _ = save_evaluation(active_recording(context.scene), path, plot, frames=self.samples,
                                         leave_out=left, meshes=meshes)
-        except _ERRORS as exc:
+        except Exception as exc:
             return report_failure(self, exc)
         mean_r, offset = result["mean_r"], result["mean_offset_mm"]
         r_text = "n/a" if mean_r is None else f"{mean_r:.3f}"
@@ -154,7 +153,7 @@ class EMA_OT_export_gltf(_SaveFile, bpy.types.Operator):
             recording = active_recording(context.scene)
             out = export_gltf(recording, path, frame_step=self.frame_step, markers=self.coil_markers)
             notes = export_notes(recording)
-        except _ERRORS as exc:
+        except Exception as exc:
             return report_failure(self, exc)
         self.report({"INFO"}, f"Exported {out.name} ({out.stat().st_size / 1e6:.2f} MB)")
         if notes:
@@ -189,16 +188,15 @@ class EMA_OT_add_labels(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..ema_bvh.errors import EmaFormatError
         from ..rigging.blender.labels import add_labels_for_recording
 
         try:
             if not self.filepath:
-                raise ValueError("choose a label file (.lab, .TextGrid)")
+                raise SettingsError("choose a label file (.lab, .TextGrid)")
             markers = add_labels_for_recording(context.scene, active_recording(context.scene),
                                                bpy.path.abspath(self.filepath), offset_s=self.offset_s,
                                                replace=self.replace)
-        except (EmaFormatError, *_ERRORS) as exc:
+        except Exception as exc:
             return report_failure(self, exc)
         self.report({"INFO"}, f"Added {len(markers)} label markers from {Path(self.filepath).name}")
         return {"FINISHED"}

@@ -14,8 +14,8 @@ import numpy as np
 from bpy.props import BoolProperty, IntProperty
 from mathutils import Matrix
 
+from ..ema_bvh.errors import SettingsError
 from ..rigging.blender.coils import recording_info
-from ..rigging.blender.parts import mesh_triangles
 from .props import active_recording, report_failure
 from .rig_spec import REGISTERED_PROP
 
@@ -24,7 +24,6 @@ __all__ = ["CLASSES", "RMS_PROP", "incisal_point", "recording_palate"]
 #: Custom property on a registered maxilla: the fit's RMS residual (mm), shown in the panel.
 RMS_PROP = "ema_registration_rms_mm"
 #: What a failed call may raise: bad settings or data, missing optional modules (scipy, trimesh, pymeshlab).
-_ERRORS = (ValueError, RuntimeError, KeyError, ImportError, OSError)
 #: Points of the palate contour, evenly spaced by arc length (so the fit weighs the palate evenly).
 CONTOUR_POINTS = 64
 
@@ -40,7 +39,7 @@ def incisal_point(vertices: np.ndarray, midline_x: float, band_mm: float = 3.0, 
     v = np.asarray(vertices, dtype=float)
     near = v[np.abs(v[:, 0] - float(midline_x)) <= band_mm]
     if not len(near):
-        raise ValueError(f"no maxilla vertex within {band_mm:g} mm of its midline x = {midline_x:.1f} mm")
+        raise SettingsError(f"no maxilla vertex within {band_mm:g} mm of its midline x = {midline_x:.1f} mm")
     front = near[near[:, 1] <= near[:, 1].min() + front_mm]
     return front[int(np.argmin(front[:, 2]))].copy()
 
@@ -60,7 +59,7 @@ def recording_palate(scene: bpy.types.Scene, recording: bpy.types.Collection,
     rec, _ = recording_from_collection(recording, scene)
     roles = table_roles(scene.ema_rig.rig) or detected_roles(recording, require_tongue=False)
     if not any(r in roles for r in TONGUE_ROLES):
-        raise ValueError("no tongue coils: assign the tongue roles in the Rig panel's role table")
+        raise SettingsError("no tongue coils: assign the tongue roles in the Rig panel's role table")
     contour = palate_contour(rec, roles, n_points=CONTOUR_POINTS)
     incisor = None
     coil = roles.get("upper_incisor")
@@ -122,7 +121,7 @@ class EMA_OT_register_maxilla(bpy.types.Operator):
                 landmarks = (incisal_point(v, mid)[None], incisor[None])
             reg = register_maxilla_to_palate_contour((v, f), contour, planar=self.planar, landmarks=landmarks,
                                                      midline_x=mid)
-        except _ERRORS as exc:
+        except Exception as exc:
             return report_failure(self, exc)
         if not np.all(np.isfinite(reg.matrix)):
             self.report({"ERROR"}, "registration did not converge (non-finite matrix)")
@@ -144,13 +143,6 @@ class EMA_OT_register_maxilla(bpy.types.Operator):
             self.report({"WARNING"}, warning[0].upper() + warning[1:])
         return {"FINISHED"}
 
-
-def _local_mesh(ob: bpy.types.Object) -> tuple[np.ndarray, np.ndarray]:
-    """``(vertices (V, 3) in object space, triangles (T, 3))`` of ``ob``'s own mesh (modifiers not applied)."""
-    co, tris = mesh_triangles(ob.data)
-    if not len(tris):
-        raise ValueError(f"mesh object {ob.name!r} has no faces")
-    return co, tris
 
 
 class EMA_OT_prepare_mesh(bpy.types.Operator):
@@ -175,32 +167,14 @@ class EMA_OT_prepare_mesh(bpy.types.Operator):
         return True
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.blender.mesh_prep import prepare_mesh_in_blender
+        from ..rigging.blender.mesh_prep import prepare_object
 
+        scale = float(recording_info(active_recording(context.scene)).get("scale_m_per_mm", 0.001)) or 0.001
         ob = context.active_object
-        recording = active_recording(context.scene)
-        scale = float(recording_info(recording).get("scale_m_per_mm", 0.001)) or 0.001
-        world = np.array(ob.matrix_world, dtype=np.float64)
         try:
-            local, faces = _local_mesh(ob)
-            mm = (local @ world[:3, :3].T + world[:3, 3]) / scale
-            prepared = prepare_mesh_in_blender(mm, faces, int(self.target_vertices), scene=context.scene)
-            back = np.linalg.inv(world)
-        except (*_ERRORS, np.linalg.LinAlgError) as exc:
+            r = prepare_object(ob, int(self.target_vertices), scale_m_per_mm=scale, scene=context.scene)
+        except Exception as exc:
             return report_failure(self, exc)
-        verts = (prepared.vertices * scale) @ back[:3, :3].T + back[:3, 3]
-        old = ob.data
-        name = old.name
-        new = bpy.data.meshes.new(name)
-        new.from_pydata(verts.tolist(), [], prepared.faces.tolist())
-        new.validate()
-        for mat in old.materials:
-            new.materials.append(mat)
-        ob.data = new
-        if old.users == 0:
-            bpy.data.meshes.remove(old)
-            new.name = name
-        r = prepared.report
         self.report({"INFO"}, f"{ob.name}: {r['input_vertices']} → {r['vertices']} vertices, Hausdorff max "
                               f"{r['hausdorff_max_mm']:.2f} mm, mean {r['hausdorff_mean_mm']:.3f} mm")
         return {"FINISHED"}

@@ -16,6 +16,8 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 from bpy_extras.io_utils import poll_file_object_drop
 
+from .props import report_failure
+
 LAYOUTS = (
     ("AUTO", "Auto", "Recognise the channel layout from the channel names"),
     ("MNGU0", "mngu0", "mngu0 EMA (EST_Track, <coil>_px/_py/_pz, centimetres)"),
@@ -52,15 +54,13 @@ def _reader(name: str) -> Callable:
 
 def _import(op: bpy.types.Operator, context: bpy.types.Context, read: Callable[[], object]) -> set[str]:
     """Shared execute: read, add the recording, report; CANCELLED with an error report on bad input."""
-    from ..ema_bvh.errors import EmaFormatError
     from ..rigging.blender.coils import add_recording
 
     path = Path(op.filepath)
     try:
         rec = read()
-    except (EmaFormatError, ValueError, OSError, ImportError) as exc:
-        op.report({"ERROR"}, str(exc))
-        return {"CANCELLED"}
+    except Exception as exc:
+        return report_failure(op, exc)
     rec.meta.setdefault("path", str(path))
     coll = add_recording(rec, scene=context.scene, name=path.stem, set_frame_range=op.set_frame_range)
     settings = getattr(context.scene, "ema_rig", None)
@@ -235,9 +235,8 @@ class EMA_OT_use_armature(bpy.types.Operator):
 
         try:
             coll = coils_from_armature(context.active_object, scale=self.scale, scene=context.scene)
-        except (ValueError, RuntimeError) as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
+        except Exception as exc:
+            return report_failure(self, exc)
         settings = getattr(context.scene, "ema_rig", None)
         if settings is not None:
             settings.recording = coll

@@ -10,11 +10,10 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 
+from ..ema_bvh.errors import SettingsError
 from .props import active_recording, poll_recording, report_failure
 
 #: What a failed measurement may raise (EmaFormatError is a ValueError).
-_ERRORS = (ValueError, OSError, RuntimeError, KeyError, ImportError)
-
 
 class EMA_OT_add_signals(bpy.types.Operator):
     """Compute kinematic signals (speeds, distances …) and key them as custom properties of the rig's
@@ -44,7 +43,7 @@ class EMA_OT_add_signals(bpy.types.Operator):
         try:
             names = add_signal_curves(active_recording(context.scene), self.signals, scene=context.scene,
                                       filter_hz=self.filter_hz or None)
-        except _ERRORS as exc:
+        except Exception as exc:
             return report_failure(self, exc)
         self.report({"INFO"}, f"Keyed {len(names)} signal curves: {', '.join(names)}")
         return {"FINISHED"}
@@ -92,7 +91,7 @@ class EMA_OT_add_landmarks(bpy.types.Operator):
             return bpy.path.abspath(self.labels_path)
         found = label_file_for(active_recording(context.scene))
         if found is None:
-            raise ValueError("no label file beside the recording: choose one")
+            raise SettingsError("no label file beside the recording: choose one")
         return str(found)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
@@ -105,7 +104,7 @@ class EMA_OT_add_landmarks(bpy.types.Operator):
                 windows=None if labels is not None else [(self.window_start, self.window_end)],
                 tier=self.tier or None, label_match=self.label_match or None, pad_s=self.pad_s,
                 filter_hz=self.filter_hz or None, replace=self.replace)
-        except _ERRORS as exc:
+        except Exception as exc:
             return report_failure(self, exc)
         found = sum(g.found for g in gestures)
         self.report({"INFO"}, f"{found} of {len(gestures)} gestures of {self.signal} marked on the timeline")

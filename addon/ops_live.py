@@ -11,12 +11,11 @@ from __future__ import annotations
 import bpy
 from bpy.props import EnumProperty, FloatProperty, PointerProperty, StringProperty
 
+from ..ema_bvh.errors import SettingsError
 from .props import active_recording, report_failure
 from .props_rig import PRESET_ITEMS
 
 #: What a failed start or stop may raise (LiveError is a RuntimeError).
-_ERRORS = (ValueError, OSError, RuntimeError, KeyError)
-
 _BIND_ITEMS = (
     ("STREAM", "First Second", "Build a new rig on the first second of the stream"),
     ("RECORDING", "Active Recording", "Drive the active recording's coils and rig (its bind pose)"),
@@ -75,7 +74,6 @@ class EMA_OT_live_start(bpy.types.Operator):
         return getattr(context.scene, "ema_live", None) is not None
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..ema_bvh.live import LiveError
         from ..rigging.blender.live import start_live
         from ..rigging.geometry.roles import ROLE_PRESETS
 
@@ -83,14 +81,14 @@ class EMA_OT_live_start(bpy.types.Operator):
         try:
             recording = active_recording(context.scene) if s.bind == "RECORDING" else None
             if s.bind == "RECORDING" and recording is None:
-                raise ValueError("no recording in this scene to drive: import one, or bind on the first second")
+                raise SettingsError("no recording in this scene to drive: import one, or bind on the first second")
             session = start_live(context.scene, name=s.stream_name.strip() or None,
                                  stream_type=s.stream_type.strip() or None, recording=recording,
                                  layout=bpy.path.abspath(s.layout_file) if s.layout_file else None,
                                  record_path=bpy.path.abspath(s.record_path) if s.record_path else None,
                                  reference=s.head_correct, occlusal=s.occlusal, timeout=s.timeout,
                                  roles=ROLE_PRESETS.get(s.role_preset))
-        except (LiveError, *_ERRORS) as exc:
+        except Exception as exc:
             return report_failure(self, exc)
         lay = session.source.layout
         self.report({"INFO"}, f"Live: {session.source.label}, {len(lay.coils)} coils at "
@@ -117,7 +115,7 @@ class EMA_OT_live_stop(bpy.types.Operator):
 
         try:
             done = stop_live()
-        except _ERRORS as exc:
+        except Exception as exc:
             return report_failure(self, exc)
         lat = done["latency_ms"]
         text = f"Live stopped: {done['samples']} samples, {done['shown']} shown"

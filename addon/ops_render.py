@@ -12,12 +12,11 @@ from pathlib import Path
 
 import bpy
 
+from ..ema_bvh.errors import SettingsError
 from .props import active_recording, poll_recording, report_failure
 from .props_render import EMA_PG_render
 
 __all__ = ["CLASSES", "EMA_OT_render_video", "output_path"]
-
-_ERRORS = (ValueError, OSError, RuntimeError)
 
 
 def output_path(context: bpy.types.Context, settings: EMA_PG_render, recording: bpy.types.Collection) -> Path:
@@ -26,7 +25,7 @@ def output_path(context: bpy.types.Context, settings: EMA_PG_render, recording: 
 
     raw = settings.filepath or "//"
     if raw.startswith("//") and not bpy.data.filepath:
-        raise ValueError("save the .blend first or choose an output file (// means next to the .blend)")
+        raise SettingsError("save the .blend first or choose an output file (// means next to the .blend)")
     path = Path(bpy.path.abspath(raw))
     if raw.endswith(("/", "\\")) or path.is_dir():
         name = bpy.path.clean_name(str(recording_info(recording).get("name") or recording.name))
@@ -69,7 +68,7 @@ class EMA_OT_render_video(bpy.types.Operator):
                     caption=settings.caption, strip=settings.strip.strip() or None, progress=lambda done, total: wm.progress_update(done / max(total, 1)))
             finally:
                 wm.progress_end()
-        except _ERRORS as exc:
+        except Exception as exc:
             return report_failure(self, exc)
         self.report({"INFO"}, f"Rendered {result.path.name}: {result.frames} frames at {result.fps:g} fps "
                               f"in {result.seconds:.1f} s")

@@ -15,8 +15,6 @@ from .props_rig import PRESET_ITEMS, recording_coils, set_roles
 from .rig_spec import detect_roles, mesh_arrays_from_props, remember_roles, spec_from_props
 
 #: What a failed build may raise: bad input files, bad settings, Blender refusing something.
-_BUILD_ERRORS = (ValueError, OSError, RuntimeError, KeyError)
-
 
 class EMA_OT_build_rig(bpy.types.Operator):
     """Build (or rebuild) the tongue and jaw rig of the active recording from the Rig panel's settings"""
@@ -38,7 +36,7 @@ class EMA_OT_build_rig(bpy.types.Operator):
         try:
             spec = spec_from_props(props, recording)
             rig = build_rig(recording, spec, scene=scene, meshes=mesh_arrays_from_props(props, recording))
-        except _BUILD_ERRORS as exc:
+        except Exception as exc:
             return report_failure(self, exc)
         remember_roles(props, spec)
         bones = len(rig.armature.data.bones) if rig.armature is not None else 0

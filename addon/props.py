@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import traceback
+
 import bpy
 from bpy.props import BoolProperty, IntProperty, PointerProperty
 
+from ..ema_bvh.errors import failure_line, is_reported
 from .props_render import EMA_PG_render
 from .props_rig import EMA_PG_rig
 
@@ -92,12 +95,13 @@ def poll_recording(cls: type[bpy.types.Operator], context: bpy.types.Context) ->
     return True
 
 
-def error_line(exc: BaseException) -> str:
-    """An exception as the one line an operator reports (its lines joined with " | ")."""
-    return " | ".join(str(exc).splitlines()) or type(exc).__name__
-
-
 def report_failure(op: bpy.types.Operator, exc: BaseException) -> set[str]:
-    """Report ``exc`` on one line as the operator's error and return CANCELLED."""
-    op.report({"ERROR"}, error_line(exc))
+    """Report ``exc`` as the operator's one-line error and return CANCELLED (every operator's ``except``).
+
+    A failure the user can fix (:data:`~..ema_bvh.errors.REPORTED`) shows its message; anything else is
+    a bug: its traceback goes to Blender's console and the line says so (as rigify's Generate does).
+    """
+    if not is_reported(exc):
+        traceback.print_exception(exc)
+    op.report({"ERROR"}, failure_line(exc))
     return {"CANCELLED"}

@@ -14,6 +14,7 @@ from typing import Any
 import bpy
 import numpy as np
 
+from ..ema_bvh.errors import SettingsError
 from ..rigging.blender.coils import recording_info
 from ..rigging.blender.parts import object_mesh_mm
 from ..rigging.geometry.roles import REFERENCE_PRESETS, default_references, default_roles
@@ -52,7 +53,7 @@ def _mesh_fields(part: str, mesh: EMA_PG_mesh) -> dict[str, Any]:
     if mesh.source != "FILE":
         return {}
     if not mesh.filepath:
-        raise ValueError(f"{part} mesh: no file chosen (pick a file or use the built-in mesh)")
+        raise SettingsError(f"{part} mesh: no file chosen (pick a file or use the built-in mesh)")
     return {f"{part}_mesh": bpy.path.abspath(mesh.filepath), f"{part}_units": _UNITS[mesh.units],
             f"{part}_axes": mesh.axes.lower()}
 
@@ -81,7 +82,7 @@ def mesh_arrays_from_props(props: EMA_PG_rig, recording_collection: bpy.types.Co
         if mesh.source != "OBJECT":
             continue
         if mesh.object is None:
-            raise ValueError(f"{part} mesh: no object chosen (pick a mesh object or use the built-in mesh)")
+            raise SettingsError(f"{part} mesh: no object chosen (pick a mesh object or use the built-in mesh)")
         out[part] = object_mesh_mm(mesh.object, scale_m_per_mm=scale)
     return out
 
@@ -104,7 +105,7 @@ def spec_from_props(props: EMA_PG_rig, recording_collection: bpy.types.Collectio
     """
     info = recording_info(recording_collection)
     if not info:
-        raise ValueError(f"{getattr(recording_collection, 'name', recording_collection)!r} is not an EMA recording")
+        raise SettingsError(f"{getattr(recording_collection, 'name', recording_collection)!r} is not an EMA recording")
     coils = [str(c) for c in info.get("coils", [])]
     roles = table_roles(props) or detected_roles(recording_collection)
     fields: dict[str, Any] = {

@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import SettingsError
+
 __all__ = [
     "AT",
     "RK_M",
@@ -86,7 +88,7 @@ def scale_factors(calibration: np.ndarray | None = None) -> np.ndarray:
         return _K_MM.copy()
     cal = np.asarray(calibration, dtype=np.float64)
     if cal.shape[-1:] != (6,):
-        raise ValueError(f"calibration factors must have shape (6,) or (C, 6), got {cal.shape}")
+        raise SettingsError(f"calibration factors must have shape (6,) or (C, 6), got {cal.shape}")
     return cal * _K_MM
 
 
@@ -125,7 +127,7 @@ def _prepare(positions_mm, axes, calibration):
     p = np.asarray(positions_mm, dtype=np.float64)
     o = np.asarray(axes, dtype=np.float64)
     if p.shape[-1:] != (3,) or o.shape[-1:] != (3,):
-        raise ValueError(f"positions and axes must have shape (..., 3), got {p.shape} and {o.shape}")
+        raise SettingsError(f"positions and axes must have shape (..., 3), got {p.shape} and {o.shape}")
     k = scale_factors(calibration)
     shape = np.broadcast_shapes(p.shape[:-1], o.shape[:-1], k.shape[:-1])
     k = np.broadcast_to(k, (*shape, 6)).reshape(-1, 6)

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import EmaFormatError
+from .errors import EmaFormatError, SettingsError
 
 __all__ = [
     "WavInfo",
@@ -172,7 +172,7 @@ def wav_duration_s(path: str | os.PathLike) -> float:
 
 def _frame_rate(fps: float, fps_base: float) -> float:
     if not (fps > 0 and fps_base > 0 and math.isfinite(fps / fps_base)):
-        raise ValueError(f"scene frame rate must be positive, got fps={fps}, fps_base={fps_base}")
+        raise SettingsError(f"scene frame rate must be positive, got fps={fps}, fps_base={fps_base}")
     return fps / fps_base
 
 

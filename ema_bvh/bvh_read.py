@@ -23,7 +23,7 @@ import numpy as np
 from ._files import read_input
 from ._scan import line_at, token_offset
 from .bvh_write import unique_names
-from .errors import EmaFormatError
+from .errors import EmaFormatError, SettingsError
 from .orientation import BVH_TO_CANONICAL, apply_euler, euler_matrices
 from .recording import Recording
 
@@ -553,9 +553,9 @@ def read_bvh(
     and memory are linear in the file size.
     """
     if up not in ("y", "z"):
-        raise ValueError(f"up must be 'y' or 'z', got {up!r}")
+        raise SettingsError(f"up must be 'y' or 'z', got {up!r}")
     if rotation not in ("euler", "normal", "none"):
-        raise ValueError(f"rotation must be 'euler', 'normal' or 'none', got {rotation!r}")
+        raise SettingsError(f"rotation must be 'euler', 'normal' or 'none', got {rotation!r}")
     data = read_input(path)
     tok = _Tokens(path, data)
     nodes, n_cols = _parse_hierarchy(tok)

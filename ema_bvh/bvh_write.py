@@ -26,6 +26,7 @@ import numpy as np
 
 from .atomic import atomic_write
 from .axes import normalize
+from .errors import SettingsError
 from .orientation import CANONICAL_TO_BVH, axis_to_euler, choose_pole, pole_channels, sign_continuous
 from .recording import Recording
 
@@ -107,7 +108,7 @@ def _format_block(values: np.ndarray, decimals: list[int]) -> bytes:
     if values.shape[1] == 0:
         return b"\n" * values.shape[0]
     if not np.isfinite(values).all():
-        raise ValueError("internal error: non-finite value reached the BVH formatter")
+        raise SettingsError("internal error: non-finite value reached the BVH formatter")
     if np.abs(values).max(initial=0.0) >= _MAX_FAST:
         row = " ".join(f"%.{d}f" for d in decimals) + "\n"
         return "".join(row % tuple(r) for r in values.tolist()).encode("ascii")
@@ -218,18 +219,18 @@ def write_bvh(
     NaN) and reported with one warning.
     """
     if rotation not in _ROTATION_MODES:
-        raise ValueError(f"rotation must be one of {_ROTATION_MODES}, got {rotation!r}")
+        raise SettingsError(f"rotation must be one of {_ROTATION_MODES}, got {rotation!r}")
     if pole not in _POLES:
-        raise ValueError(f"pole must be one of {tuple(_POLES)}, got {pole!r}")
+        raise SettingsError(f"pole must be one of {tuple(_POLES)}, got {pole!r}")
     scale = float(scale)
     if not (math.isfinite(scale) and scale > 0):
-        raise ValueError(f"scale must be a positive number, got {scale!r}")
+        raise SettingsError(f"scale must be a positive number, got {scale!r}")
     if not (math.isfinite(end_site_mm) and end_site_mm > 0):
-        raise ValueError(f"end_site_mm must be a positive number of mm, got {end_site_mm!r}")
+        raise SettingsError(f"end_site_mm must be a positive number of mm, got {end_site_mm!r}")
     if recording.n_coils == 0:
-        raise ValueError("a BVH file needs at least one coil")
+        raise SettingsError("a BVH file needs at least one coil")
     if rotation == "normal" and recording.orientations is None:
-        raise ValueError("rotation='normal' needs orientations; the recording has none (use 'euler' or 'none')")
+        raise SettingsError("rotation='normal' needs orientations; the recording has none (use 'euler' or 'none')")
 
     n_frames, n_coils = recording.n_frames, recording.n_coils
     valid = recording.valid.copy()

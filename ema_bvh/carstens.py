@@ -26,7 +26,7 @@ from ._files import read_input
 from ._scan import is_plain_number
 from .atomic import atomic_write
 from .axes import CARSTENS_TO_CANONICAL, axis_to_phi_theta, phi_theta_to_axis, to_canonical
-from .errors import EmaFormatError
+from .errors import EmaFormatError, SettingsError
 from .recording import Recording, finite_rows
 
 __all__ = ["Amplitudes", "read_amplitudes", "read_carstens_text", "read_pos", "write_pos"]
@@ -193,12 +193,12 @@ def channel_coil_names(n: int, channel_names: ChannelNames) -> list[str]:
     if isinstance(channel_names, Mapping):
         for socket, name in channel_names.items():
             if not 1 <= int(socket) <= n:
-                raise ValueError(f"channel_names: socket {socket} outside 1…{n}")
+                raise SettingsError(f"channel_names: socket {socket} outside 1…{n}")
             names[int(socket) - 1] = str(name)
     elif channel_names is not None:
         given = [str(c) for c in channel_names]
         if len(given) > n:
-            raise ValueError(f"channel_names has {len(given)} names for {n} channels")
+            raise SettingsError(f"channel_names has {len(given)} names for {n} channels")
         names[: len(given)] = given
     return names
 
@@ -345,7 +345,7 @@ def _calf_channel(key: str, value: str, header: _Header, n_tx: int, path: PathLi
 def _header_line(key: str, value: Any) -> str:
     text = f"{key}={value}"
     if any(c in text for c in "\n\r\0"):
-        raise ValueError(f"header entry {key!r} contains a line break or NUL")
+        raise SettingsError(f"header entry {key!r} contains a line break or NUL")
     return text + "\n"
 
 
@@ -371,7 +371,7 @@ def write_pos(
     ``(F, C, 7)`` is taken as raw samples already in Carstens order and axes.
     """
     if version not in ("ag500", "ag50x"):
-        raise ValueError(f"version must be 'ag500' or 'ag50x', got {version!r}")
+        raise SettingsError(f"version must be 'ag500' or 'ag50x', got {version!r}")
     header_fields: dict[str, str] = {}
     if isinstance(recording, Recording):
         raw = _recording_to_raw(recording)
@@ -380,19 +380,19 @@ def write_pos(
     else:
         raw = np.asarray(recording, dtype=np.float64)
         if raw.ndim != 3 or raw.shape[2] != 7:
-            raise ValueError(f"raw samples must have shape (F, C, 7), got {raw.shape}")
+            raise SettingsError(f"raw samples must have shape (F, C, 7), got {raw.shape}")
         rate = _AG500_RATE if sample_rate is None else float(sample_rate)
     n_frames, n_ch, _ = raw.shape
     if version == "ag500":
         if n_ch > _AG500_CHANNELS:
-            raise ValueError(f"an AG500 .pos holds 12 channels, got {n_ch}; use version='ag50x'")
+            raise SettingsError(f"an AG500 .pos holds 12 channels, got {n_ch}; use version='ag50x'")
         if rate != _AG500_RATE:
-            raise ValueError(f"an AG500 .pos is 200 Hz by definition, got {rate:g} Hz; use version='ag50x'")
+            raise SettingsError(f"an AG500 .pos is 200 Hz by definition, got {rate:g} Hz; use version='ag50x'")
         raw = np.concatenate([raw, np.zeros((n_frames, _AG500_CHANNELS - n_ch, 7))], axis=1)
         head = b""
     else:
         if not (np.isfinite(rate) and rate > 0):
-            raise ValueError(f"sample rate must be positive, got {rate}")
+            raise SettingsError(f"sample rate must be positive, got {rate}")
         lines = [_header_line("NumberOfChannels", n_ch), _header_line("SamplingFrequencyHz", _rate_text(rate))]
         lines += [_header_line(k, v) for k, v in header_fields.items()
                   if k not in ("NumberOfChannels", "SamplingFrequencyHz") and not k.startswith("Calf_")]

@@ -31,7 +31,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import EmaFormatError
+from .errors import EmaError, EmaFormatError, SettingsError
 
 PROG = "ema2bvh"
 #: Extensions picked up when a directory is given as input.
@@ -130,7 +130,7 @@ def _read(source: str, layout: str | None, units: str | None, calibration: str |
 
     options = {"calibration": calibration} if calibration else {}
     if options and not source.lower().endswith(".amp"):
-        raise ValueError("--calibration applies to AG500 amplitude (.amp) files only")
+        raise SettingsError("--calibration applies to AG500 amplitude (.amp) files only")
     return read_recording(source, layout=layout, units=units, **options)
 
 
@@ -140,7 +140,7 @@ def _run_job(job: Job, opts: dict) -> Outcome:
         return _convert(job, opts)
     except MemoryError:
         return Outcome(job.source, job.output, False, f"{job.source}: out of memory while converting this file")
-    except Exception as exc:  # a bug, not bad input: still one line, and the batch goes on
+    except Exception as exc:  # a bug (errors.is_reported is False): one line naming it, and the batch goes on
         return Outcome(job.source, job.output, False, f"{job.source}: internal error "
                        f"({type(exc).__name__}: {exc}); please report it with this file")
 
@@ -172,7 +172,7 @@ def _convert(job: Job, opts: dict) -> Outcome:
             caught = [str(w.message) for w in wlist]
     except EmaFormatError as exc:
         return Outcome(job.source, job.output, False, str(exc))
-    except (ValueError, KeyError) as exc:
+    except EmaError as exc:
         return Outcome(job.source, job.output, False, f"{job.source}: {exc}")
     except OSError as exc:
         return Outcome(job.source, job.output, False, f"{exc.filename or job.source}: {exc.strerror or exc}")

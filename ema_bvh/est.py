@@ -24,7 +24,7 @@ import numpy as np
 from ._files import input_error, input_size
 from ._scan import IS_SPACE, nth_true, token_starts
 from .atomic import atomic_write
-from .errors import EmaFormatError
+from .errors import EmaFormatError, NoSuchNameError, SettingsError
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -344,7 +344,7 @@ def _equal_space(track: EstTrack) -> bool:
 
 def _check_text(text: str, what: str) -> str:
     if "\n" in text or "\r" in text:
-        raise ValueError(f"{what} {text!r} contains a line break and cannot be written to an EST header")
+        raise SettingsError(f"{what} {text!r} contains a line break and cannot be written to an EST header")
     return text.strip()
 
 
@@ -360,7 +360,7 @@ def _as_track(obj: EstTrack | Recording, channels: Sequence[str] | None) -> EstT
         idx = []
         for name in channels:
             if name not in obj.channels:
-                raise KeyError(f"no channel {name!r}; channels are {list(obj.channels)}")
+                raise NoSuchNameError(f"no channel {name!r}; channels are {list(obj.channels)}")
             idx.append(obj.channels.index(name))
         obj = dataclasses.replace(obj, values=obj.values[:, idx], channels=tuple(channels))
     return obj
@@ -397,7 +397,7 @@ def write_est(obj: EstTrack | Recording, path: str | os.PathLike, binary: bool =
     (large float64 seconds that ``%f``/``%.9g`` would round to 1-10 µs).
     """
     if byte_order not in ("<", ">"):
-        raise ValueError(f"byte_order must be '<' or '>', got {byte_order!r}")
+        raise SettingsError(f"byte_order must be '<' or '>', got {byte_order!r}")
     track = _as_track(obj, channels)
     n_frames, n_channels = track.values.shape
     eq = int(_equal_space(track))
@@ -420,7 +420,7 @@ def write_est(obj: EstTrack | Recording, path: str | os.PathLike, binary: bool =
         if key in _STRUCTURAL or "Channel_" in key or key == "EST_File":
             continue  # written by us, or would rename channels when read by ST
         if not _TOKEN.fullmatch(key.encode("utf-8")) or key == END.decode():
-            raise ValueError(f"header key {key!r} cannot be written to an EST header")
+            raise SettingsError(f"header key {key!r} cannot be written to an EST header")
         features.append(f"{key} {_check_text(str(value), 'header value')}\n")
     head = ["EST_File Track\n", "DataType ascii\n", f"NumFrames {n_frames}\n", f"NumChannels {n_channels}\n",
             "NumAuxChannels 0\n", f"EqualSpace {eq}\n", "BreaksPresent true\n", *lines, *features,

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .errors import SettingsError
 from .recording import Recording
 
 __all__ = ["align_occlusal", "apply_transform", "head_correct", "occlusal_frame", "rigid_fit"]
@@ -81,9 +82,9 @@ def _check_config(config: np.ndarray, names: list[str]) -> None:
     """ValueError when the reference configuration (K, d) cannot fix a rotation."""
     spread = _spread(config[None], np.ones((1, len(names))))[0]
     if not spread[0] > 1e-6:
-        raise ValueError(f"reference coils {names} coincide in the target configuration")
+        raise SettingsError(f"reference coils {names} coincide in the target configuration")
     if config.shape[1] == 3 and spread[1] < COLLINEAR_TOL * spread[0]:
-        raise ValueError(f"reference coils {names} are collinear: a rotation about their line is undetermined")
+        raise SettingsError(f"reference coils {names} are collinear: a rotation about their line is undetermined")
 
 
 def _intrinsic_basis(config: np.ndarray) -> np.ndarray:
@@ -110,7 +111,7 @@ def _median_target(pts: np.ndarray, ok: np.ndarray, names: list[str]) -> tuple[n
     """
     full = np.flatnonzero(ok.all(axis=1))
     if len(full) == 0:
-        raise ValueError(f"no frame where all reference coils {names} are valid; pass target=")
+        raise SettingsError(f"no frame where all reference coils {names} are valid; pass target=")
     full = full[:: max(1, len(full) // _MEDIAN_FRAMES)]  # evenly spread subset: enough for a median
     diff = pts[full][:, :, None] - pts[full][:, None, :]
     dist = np.linalg.norm(diff, axis=-1)
@@ -131,19 +132,19 @@ def _reference_target(rec: Recording, names: list[str], plane: slice,
     if isinstance(target, (int, np.integer)):
         f = int(target)
         if not -rec.n_frames <= f < rec.n_frames:
-            raise ValueError(f"target frame {f} outside 0..{rec.n_frames - 1}")
+            raise SettingsError(f"target frame {f} outside 0..{rec.n_frames - 1}")
         if not ok[f].all():
             bad = [n for n, good in zip(names, ok[f], strict=True) if not good]
-            raise ValueError(f"reference coils {bad} are not valid in target frame {f}")
+            raise SettingsError(f"reference coils {bad} are not valid in target frame {f}")
         return pts[f].copy(), f"frame {f % rec.n_frames}"
     missing = [n for n in names if n not in target]
     if missing:
-        raise ValueError(f"target has no position for reference coils {missing}")
+        raise SettingsError(f"target has no position for reference coils {missing}")
     config = np.array([np.asarray(target[n], dtype=np.float64).reshape(-1) for n in names])
     if config.shape[1] == 3:
         config = config[:, plane]
     if config.shape[1] != pts.shape[2] or not np.isfinite(config).all():
-        raise ValueError(f"target positions must be finite (3,) mm vectors, got shape {config.shape}")
+        raise SettingsError(f"target positions must be finite (3,) mm vectors, got shape {config.shape}")
     return config, "given"
 
 
@@ -160,13 +161,13 @@ def head_correct(rec: Recording, reference: Sequence[str] | str,
     names = [s.strip() for s in reference.split(",")] if isinstance(reference, str) else list(reference)
     unknown = [n for n in names if n not in rec.coils]
     if unknown:
-        raise ValueError(f"unknown reference coils {unknown}; coils are {list(rec.coils)}")
+        raise SettingsError(f"unknown reference coils {unknown}; coils are {list(rec.coils)}")
     if len(set(names)) != len(names):
-        raise ValueError(f"reference coils repeated: {names}")
+        raise SettingsError(f"reference coils repeated: {names}")
     planar = rec.dimensions == 2
     need = 2 if planar else 3
     if len(names) < need:
-        raise ValueError(f"{rec.dimensions}-D head correction needs at least {need} reference coils, got {names}")
+        raise SettingsError(f"{rec.dimensions}-D head correction needs at least {need} reference coils, got {names}")
     plane = slice(1, 3) if planar else slice(0, 3)
     idx = [rec.index(n) for n in names]
     pts = rec.positions[:, idx, plane]
@@ -212,13 +213,13 @@ def apply_transform(rec: Recording, matrix4: np.ndarray | Sequence[Sequence[floa
     """Apply one fixed rigid 4×4 transform (proper rotation + translation, mm) to positions and axes."""
     m = np.asarray(matrix4, dtype=np.float64)
     if m.shape != (4, 4) or not np.isfinite(m).all():
-        raise ValueError(f"transform must be a finite 4x4 matrix, got shape {m.shape}")
+        raise SettingsError(f"transform must be a finite 4x4 matrix, got shape {m.shape}")
     rot, trans = m[:3, :3], m[:3, 3]
     if not np.allclose(m[3], (0, 0, 0, 1)) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) \
             or np.linalg.det(rot) < 0:
-        raise ValueError("transform must be rigid: orthonormal rotation with det +1, last row (0, 0, 0, 1)")
+        raise SettingsError("transform must be rigid: orthonormal rotation with det +1, last row (0, 0, 0, 1)")
     if rec.dimensions == 2 and not (np.allclose(rot[0], (1, 0, 0)) and abs(trans[0]) < 1e-9):
-        raise ValueError("a midsagittal (2-D) recording only takes transforms that keep x (rotation about x)")
+        raise SettingsError("a midsagittal (2-D) recording only takes transforms that keep x (rotation about x)")
     positions = rec.positions @ rot.T + trans
     orientations = None if rec.orientations is None else rec.orientations @ rot.T
     meta = log_step(copy.deepcopy(rec.meta), {"step": step, "matrix": m.tolist()},
@@ -237,7 +238,7 @@ def occlusal_frame(front: np.ndarray, left: np.ndarray, right: np.ndarray) -> np
     up = np.cross(l - r, back)
     if np.linalg.norm(back) < 1e-6 or np.linalg.norm(up) < 1e-6 * np.linalg.norm(back) * np.linalg.norm(l - r) \
             or np.linalg.norm(l - r) < 1e-6:
-        raise ValueError("occlusal points are collinear or coincide: the plane is undefined")
+        raise SettingsError("occlusal points are collinear or coincide: the plane is undefined")
     y = back / np.linalg.norm(back)
     z = up / np.linalg.norm(up)
     rot = np.array([np.cross(y, z), y, z])
@@ -250,15 +251,15 @@ def occlusal_frame(front: np.ndarray, left: np.ndarray, right: np.ndarray) -> np
 def _point(spec: PointSpec, source: Recording, what: str) -> np.ndarray:
     if isinstance(spec, str):
         if spec not in source.coils:
-            raise ValueError(f"{what}: unknown coil {spec!r}; coils are {list(source.coils)}")
+            raise SettingsError(f"{what}: unknown coil {spec!r}; coils are {list(source.coils)}")
         col = source.index(spec)
         ok = source.valid[:, col]
         if not ok.any():
-            raise ValueError(f"{what}: coil {spec!r} has no valid sample")
+            raise SettingsError(f"{what}: coil {spec!r} has no valid sample")
         return np.median(source.positions[ok, col], axis=0)
     p = np.asarray(spec, dtype=np.float64).reshape(-1)
     if p.shape != (3,) or not np.isfinite(p).all():
-        raise ValueError(f"{what}: expected a coil name or a finite (3,) position in mm, got {spec!r}")
+        raise SettingsError(f"{what}: expected a coil name or a finite (3,) position in mm, got {spec!r}")
     return p
 
 
@@ -272,15 +273,15 @@ def align_occlusal(rec: Recording, points: Sequence[PointSpec] | str | None = No
     4×4 matrix is stored in ``meta["processing"]`` for reuse via :func:`apply_transform`.
     """
     if rec.dimensions == 2:
-        raise ValueError("occlusal-plane alignment needs 3-D data; this recording is midsagittal (2-D)")
+        raise SettingsError("occlusal-plane alignment needs 3-D data; this recording is midsagittal (2-D)")
     if isinstance(points, str):
         points = [s.strip() for s in points.split(",")]
     if points is None:
         if biteplate is None or biteplate.n_coils != 3:
-            raise ValueError("give points=(front, left, right), or a biteplate recording with exactly 3 coils")
+            raise SettingsError("give points=(front, left, right), or a biteplate recording with exactly 3 coils")
         points = list(biteplate.coils)
     if len(points) != 3:
-        raise ValueError(f"occlusal alignment takes 3 points (front, left, right), got {len(points)}")
+        raise SettingsError(f"occlusal alignment takes 3 points (front, left, right), got {len(points)}")
     source = biteplate if biteplate is not None else rec
     f, l, r = (_point(p, source, w) for p, w in zip(points, ("front", "left", "right"), strict=True))
     m = occlusal_frame(f, l, r)

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_write
+from .errors import SettingsError
 from .recording import Recording
 
 __all__ = [
@@ -82,11 +83,11 @@ def derivative(values: np.ndarray, times: np.ndarray, valid: np.ndarray | None =
     t = np.asarray(times, dtype=np.float64)
     n = y.shape[0]
     if t.shape != (n,):
-        raise ValueError(f"times must have shape ({n},), got {t.shape}")
+        raise SettingsError(f"times must have shape ({n},), got {t.shape}")
     finite = np.isfinite(y) if y.ndim == 1 else np.isfinite(y).all(axis=-1)
     ok = finite if valid is None else np.asarray(valid, dtype=bool) & finite
     if ok.shape != finite.shape:
-        raise ValueError(f"valid must have shape {finite.shape}, got {ok.shape}")
+        raise SettingsError(f"valid must have shape {finite.shape}, got {ok.shape}")
     if n < 2:
         return np.full_like(y, np.nan)
     extra = (slice(None),) + (None,) * (y.ndim - 1)
@@ -120,7 +121,7 @@ def smooth(rec: Recording, filter_hz: float | None = 20.0) -> Recording:
 
     nyquist = rec.sample_rate / 2.0
     if filter_hz >= nyquist:
-        raise ValueError(f"filter {filter_hz:g} Hz is not below the Nyquist frequency {nyquist:g} Hz of "
+        raise SettingsError(f"filter {filter_hz:g} Hz is not below the Nyquist frequency {nyquist:g} Hz of "
                          f"this {rec.sample_rate:g} Hz recording")
     return lowpass(rec.replace(orientations=None), filter_hz)
 
@@ -145,7 +146,7 @@ def velocity(rec: Recording, coil: str | None = None) -> np.ndarray:
 def _dims(rec: Recording, dims: int | None) -> list[int]:
     d = rec.dimensions if dims is None else int(dims)
     if d not in (2, 3):
-        raise ValueError(f"dims must be 2 (midsagittal y, z) or 3, got {dims!r}")
+        raise SettingsError(f"dims must be 2 (midsagittal y, z) or 3, got {dims!r}")
     return [1, 2] if d == 2 else [0, 1, 2]
 
 
@@ -198,10 +199,10 @@ class Palate:
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] not in (2, 3) or len(pts) < (2 if self.kind == "contour" else 1):
-            raise ValueError(f"a palate needs (N, 2) or (N, 3) points (N >= 2 for a contour), got shape "
+            raise SettingsError(f"a palate needs (N, 2) or (N, 3) points (N >= 2 for a contour), got shape "
                              f"{pts.shape}")
         if self.kind not in ("contour", "points"):
-            raise ValueError(f"palate kind must be 'contour' or 'points', got {self.kind!r}")
+            raise SettingsError(f"palate kind must be 'contour' or 'points', got {self.kind!r}")
         pts = pts[np.isfinite(pts).all(axis=1)]
         object.__setattr__(self, "points", pts)
 
@@ -210,7 +211,7 @@ class Palate:
         """The valid samples of a palate-trace sweep (one coil run along the palate) as a point cloud."""
         p, ok = _coil_positions(trace, coil)
         if ok.sum() < 1:
-            raise ValueError(f"palate trace coil {coil!r} has no valid sample")
+            raise SettingsError(f"palate trace coil {coil!r} has no valid sample")
         return cls(p[ok], kind="points")
 
     @classmethod
@@ -273,7 +274,7 @@ def parse_signal(text: str, coils: Sequence[str]) -> SignalSpec:
     spec = text.strip()
     names = list(coils)
     if not spec:
-        raise ValueError("empty signal spec")
+        raise SettingsError("empty signal spec")
 
     def split_pair(term: str) -> tuple[str, ...] | None:
         if term in names:
@@ -290,18 +291,18 @@ def parse_signal(text: str, coils: Sequence[str]) -> SignalSpec:
         term, quantity = spec.rsplit(".", 1)
         found = split_pair(term)
     if found is None:
-        raise ValueError(f"signal {text!r}: no coil {term!r} (nor a pair A-B of coils); coils are {names}")
+        raise SettingsError(f"signal {text!r}: no coil {term!r} (nor a pair A-B of coils); coils are {names}")
     if len(found) == 1:
         quantity = quantity or "pos"
         if quantity not in _COIL_QUANTITIES:
-            raise ValueError(f"signal {text!r}: unknown quantity {quantity!r}; expected one of "
+            raise SettingsError(f"signal {text!r}: unknown quantity {quantity!r}; expected one of "
                              f"{', '.join(_COIL_QUANTITIES)}")
     else:
         quantity = quantity or "dist"
         if quantity not in _PAIR_QUANTITIES:
-            raise ValueError(f"signal {text!r}: a coil pair takes {', '.join(_PAIR_QUANTITIES)}, got {quantity!r}")
+            raise SettingsError(f"signal {text!r}: a coil pair takes {', '.join(_PAIR_QUANTITIES)}, got {quantity!r}")
         if found[0] == found[1]:
-            raise ValueError(f"signal {text!r}: the distance of a coil to itself is always 0")
+            raise SettingsError(f"signal {text!r}: the distance of a coil to itself is always 0")
     return SignalSpec(spec, found, quantity)
 
 
@@ -355,7 +356,7 @@ def compute_signal(rec: Recording, spec: str | SignalSpec, *, palate: Palate | n
         return Signal(s.text, np.linalg.norm(acc, axis=-1), "mm/s^2")
     if q == "palate":
         if palate is None:
-            raise ValueError(f"signal {s.text!r} needs a palate (a contour, a palate trace or a mesh)")
+            raise SettingsError(f"signal {s.text!r} needs a palate (a contour, a palate trace or a mesh)")
         return Signal(s.text, palate_distance(rec, coil, palate), "mm")
     if q == "opening":
         return Signal(s.text, jaw_opening(rec, coil), "mm")
@@ -368,7 +369,7 @@ def compute_signals(rec: Recording, specs: Sequence[str] | str, *, filter_hz: fl
     texts = [t.strip() for t in specs.split(",")] if isinstance(specs, str) else [str(t).strip() for t in specs]
     texts = [t for t in texts if t]
     if not texts:
-        raise ValueError("no signals given (e.g. T1.speed,UL-LL)")
+        raise SettingsError("no signals given (e.g. T1.speed,UL-LL)")
     parsed = [parse_signal(t, rec.coils) for t in texts]  # every spec checked before any work
     src = smooth(rec, filter_hz)
     return [compute_signal(src, s, palate=palate) for s in parsed]

@@ -15,7 +15,7 @@ import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from .errors import EmaFormatError
+from .errors import EmaFormatError, SettingsError
 
 __all__ = ["HTK_MIN_UNITS", "LABEL_SUFFIXES", "Label", "Tier", "candidate_stems", "find_companion",
            "read_labels", "read_tiers"]
@@ -198,7 +198,7 @@ def _parse_xwaves(p: Path, lines: list[str], hash_line: int) -> list[Label]:
 def _parse_columns(p: Path, lines: list[str], time_unit: str | None) -> list[Label]:
     """``start end label`` lines, seconds or HTK 100 ns integers (see :data:`HTK_MIN_UNITS`)."""
     if time_unit not in (None, "s", "100ns"):
-        raise ValueError(f"time_unit must be 's', '100ns' or None, got {time_unit!r}")
+        raise SettingsError(f"time_unit must be 's', '100ns' or None, got {time_unit!r}")
     rows: list[tuple[int, str, str, str]] = []
     for i, ln in enumerate(lines):
         stripped = ln.strip()

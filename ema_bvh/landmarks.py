@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from .atomic import atomic_write
+from .errors import MissingPackageError, SettingsError
 from .kinematics import (
     Palate,
     SignalSpec,
@@ -96,7 +97,7 @@ class Thresholds:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if not (isinstance(v, (int, float)) and 0.0 <= float(v) < 1.0):
-                raise ValueError(f"threshold {f.name} must be a fraction in [0, 1), got {v!r}")
+                raise SettingsError(f"threshold {f.name} must be a fraction in [0, 1), got {v!r}")
 
     @classmethod
     def mview(cls) -> Thresholds:
@@ -150,11 +151,11 @@ def landmark_signal(rec: Recording, spec: str | SignalSpec, *, palate: Palate | 
         return one(axis, p[:, {"x": 0, "y": 1, "z": 2}[axis]])
     if q == "palate":
         if palate is None:
-            raise ValueError(f"signal {s.text!r} needs a palate (a contour, a palate trace or a mesh)")
+            raise SettingsError(f"signal {s.text!r} needs a palate (a contour, a palate trace or a mesh)")
         return one("palate", palate_distance(rec, coil, palate))
     if q == "opening":
         return one("opening", jaw_opening(rec, coil))
-    raise ValueError(f"signal {s.text!r}: landmarks need a position-like signal (a coil, a component, a "
+    raise SettingsError(f"signal {s.text!r}: landmarks need a position-like signal (a coil, a component, a "
                      "distance), not an acceleration")
 
 
@@ -196,9 +197,9 @@ class GestureFinder:
     def __init__(self, signal: TrackSignal, thresholds: Thresholds | None = None, smooth: float | None = 0.2,
                  extremum: str | None = None):
         if extremum not in (None, "min", "max"):
-            raise ValueError(f"extremum must be 'min', 'max' or None, got {extremum!r}")
+            raise SettingsError(f"extremum must be 'min', 'max' or None, got {extremum!r}")
         if extremum is not None and signal.values.shape[1] != 1:
-            raise ValueError(f"extremum applies to one-dimensional signals; {signal.name} has "
+            raise SettingsError(f"extremum applies to one-dimensional signals; {signal.name} has "
                              f"{signal.values.shape[1]} components")
         self.extremum = extremum
         self.signal = signal
@@ -211,7 +212,7 @@ class GestureFinder:
         fv = self.v
         if smooth:
             if not 0.0 < smooth < 1.0:
-                raise ValueError(f"smooth must be a fraction of the Nyquist frequency in (0, 1), got {smooth!r}")
+                raise SettingsError(f"smooth must be a fraction of the Nyquist frequency in (0, 1), got {smooth!r}")
             from .processing import scipy_module
 
             signal_mod = scipy_module("signal")
@@ -344,11 +345,11 @@ def gestures_for_labels(finder: GestureFinder, labels: Iterable[Label], *, match
     acoustic segment; the maximum constriction must lie inside the interval itself.
     """
     if pad_s < 0 or not np.isfinite(pad_s):
-        raise ValueError(f"pad must be a non-negative number of seconds, got {pad_s!r}")
+        raise SettingsError(f"pad must be a non-negative number of seconds, got {pad_s!r}")
     try:
         pattern = None if match is None else re.compile(match)
     except re.error as exc:
-        raise ValueError(f"--label-match {match!r} is not a regular expression: {exc}") from None
+        raise SettingsError(f"--label-match {match!r} is not a regular expression: {exc}") from None
     out = []
     for lab in labels:
         if pattern is not None and not pattern.search(lab.text):
@@ -448,7 +449,7 @@ def plot_gesture(path: str | os.PathLike, finder: GestureFinder, gesture: Gestur
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        raise ImportError("--plot needs matplotlib: pip install 'ema-rig[plot]'") from None
+        raise MissingPackageError("--plot needs matplotlib: pip install 'ema-rig[plot]'") from None
     sig = finder.signal
     a, b = gesture.window
     if gesture.found:

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from .axes import CARSTENS_TO_CANONICAL, MOCHA_TO_CANONICAL, phi_theta_to_axis
-from .errors import EmaFormatError
+from .errors import EmaFormatError, SettingsError
 from .est import EstTrack
 from .recording import Recording, finite_rows
 
@@ -56,7 +56,7 @@ def unit_scale(units: str) -> float:
     """Millimetres per unit for ``mm``, ``cm``, ``m``, ``0.01mm`` (= ``10um``)."""
     key = str(units).strip().lower().replace(" ", "")
     if key not in _UNITS:
-        raise ValueError(f"unknown unit {units!r}; expected one of {sorted(_UNITS)}")
+        raise SettingsError(f"unknown unit {units!r}; expected one of {sorted(_UNITS)}")
     return _UNITS[key]
 
 
@@ -581,7 +581,7 @@ def recording_to_columns(rec: Recording) -> tuple[tuple[str, ...], np.ndarray]:
         for key, arr in extras.items():
             arr = np.asarray(arr, dtype=np.float64)
             if arr.shape != (rec.n_frames, rec.n_coils):
-                raise ValueError(f"meta['extra'][{key!r}] has shape {arr.shape}, expected "
+                raise SettingsError(f"meta['extra'][{key!r}] has shape {arr.shape}, expected "
                                  f"{(rec.n_frames, rec.n_coils)}")
             names.append(f"{coil}_{key}")
             cols.append(arr[:, c])

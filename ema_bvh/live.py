@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from .errors import EmaError, SettingsError
 from .recording import Recording
 
 __all__ = ["DEFAULT_TYPE", "LiveBlock", "LiveCorrector", "LiveError", "LiveRecorder", "LiveSource",
@@ -49,7 +50,7 @@ _POS = ("x", "y", "z")
 _ORI = ("ox", "oy", "oz")
 
 
-class LiveError(RuntimeError):
+class LiveError(EmaError, RuntimeError):
     """A stream could not be found, opened or understood; the message names it and says why."""
 
 
@@ -274,9 +275,9 @@ def stream_recording(rec: Recording, name: str = "ema-rig", *, stream_type: str 
     last sample (or ``stop``) the outlet stays ``linger`` seconds, so that what was pushed arrives.
     """
     if not (np.isfinite(speed) and speed > 0):
-        raise ValueError(f"speed must be a positive factor, got {speed!r}")
+        raise SettingsError(f"speed must be a positive factor, got {speed!r}")
     if rec.n_frames == 0:
-        raise ValueError("the recording has no samples to stream")
+        raise SettingsError("the recording has no samples to stream")
     pylsl = pylsl_module()
     layout = StreamLayout.for_coils(rec.coils, rec.orientations is not None)
     values = layout.encode(rec.positions, rec.orientations, rec.valid)
@@ -331,7 +332,7 @@ class LiveSource:
                  layout: StreamLayout | str | os.PathLike | None = None, timeout: float = 5.0,
                  max_samples: int = 4096) -> None:
         if not name and not stream_type:
-            raise ValueError("give a stream name or type to look for")
+            raise SettingsError("give a stream name or type to look for")
         self.name, self.stream_type, self.timeout, self.max_samples = name, stream_type, float(timeout), max_samples
         self._given_layout = StreamLayout.from_file(layout) if isinstance(layout, (str, os.PathLike)) else layout
         self.layout: StreamLayout | None = None
@@ -474,7 +475,7 @@ class LiveCorrector:
         self.matrix: np.ndarray | None = None
         out = bind
         if (self.reference or self.occlusal) and bind is None:
-            raise ValueError("live head correction needs a bind recording to fix the reference configuration")
+            raise SettingsError("live head correction needs a bind recording to fix the reference configuration")
         if self.reference:
             out = head_correct(out, self.reference)
             self.target = out.meta["processing"][-1]["target_mm"]
@@ -519,9 +520,9 @@ class LiveRecorder:
                  sample_rate: float, meta: Mapping[str, Any] | None = None) -> None:
         self.path = Path(path)
         if self.path.suffix.lower() not in (".est", ".ema"):
-            raise ValueError(f"{self.path}: the live recording is written as EST: use a .est or .ema file")
+            raise SettingsError(f"{self.path}: the live recording is written as EST: use a .est or .ema file")
         if not self.path.parent.is_dir():
-            raise ValueError(f"{self.path}: folder {self.path.parent} does not exist")
+            raise SettingsError(f"{self.path}: folder {self.path.parent} does not exist")
         self.coils, self.orientation, self.sample_rate = tuple(coils), bool(orientation), float(sample_rate)
         self.meta = dict(meta or {})
         self.journal = self.path.with_name(self.path.name + ".part")
@@ -555,7 +556,7 @@ class LiveRecorder:
     def recording(self) -> Recording:
         """The samples received so far as a Recording (source "lsl")."""
         if not self._blocks:
-            raise ValueError(f"{self.path}: no sample was received")
+            raise SettingsError(f"{self.path}: no sample was received")
         all_ = LiveBlock.concat(self._blocks)
         if self.orientation and all_.orientations is None:
             all_.orientations = np.full_like(all_.positions, np.nan)

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from .axes import CARSTENS_TO_CANONICAL, to_canonical
-from .errors import EmaFormatError
+from .errors import EmaFormatError, SettingsError
 from .recording import Recording
 
 __all__ = ["AUDIO_MIN_RATE", "MVIEW_DEFAULT_RATE", "read_mview"]
@@ -67,7 +67,7 @@ def _text(value: Any) -> str:
         return _text(a.ravel()[0])
     if a.size == 0:
         return ""
-    raise ValueError(f"expected text, got {a.dtype} {a.shape}")
+    raise SettingsError(f"expected text, got {a.dtype} {a.shape}")
 
 
 def _number(value: Any) -> float:
@@ -75,7 +75,7 @@ def _number(value: Any) -> float:
     if a.dtype == object and a.size == 1:
         return _number(a.ravel()[0])
     if a.size != 1 or a.dtype.kind not in "iuf":
-        raise ValueError(f"expected one number, got {a.dtype} {a.shape}")
+        raise SettingsError(f"expected one number, got {a.dtype} {a.shape}")
     return float(a.ravel()[0])
 
 

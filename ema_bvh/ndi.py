@@ -26,7 +26,7 @@ import numpy as np
 from ._files import read_input
 from ._scan import is_plain_number
 from .axes import normalize, quaternion_to_matrix, to_canonical
-from .errors import EmaFormatError
+from .errors import EmaFormatError, SettingsError
 from .recording import Recording, finite_rows
 
 __all__ = ["read_ndi_tsv"]
@@ -132,10 +132,10 @@ def read_ndi_tsv(
     ``round(1 / median step)`` Hz.
     """
     if coil_axis not in ("x", "y", "z"):
-        raise ValueError(f"coil_axis must be 'x', 'y' or 'z', got {coil_axis!r}")
+        raise SettingsError(f"coil_axis must be 'x', 'y' or 'z', got {coil_axis!r}")
     matrix = np.eye(3) if axes is None else np.asarray(axes, dtype=np.float64)
     if matrix.shape != (3, 3) or not np.isfinite(matrix).all():
-        raise ValueError(f"axes must be a finite 3x3 matrix, got shape {matrix.shape}")
+        raise SettingsError(f"axes must be a finite 3x3 matrix, got shape {matrix.shape}")
     data = read_input(path)
     try:
         text = data.decode("utf-8")

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from .axes import normalize, quaternion_to_matrix, to_canonical
+from .errors import SettingsError
 from .live import LiveBlock, LiveError, StreamLayout, pylsl_module, stream_info
 
 __all__ = ["DEFAULT_PORT", "WaveClient", "WaveFrame", "bridge_wave", "frames_to_block", "pack_frame",
@@ -81,25 +82,25 @@ def pack_frame(frame: int, time_us: int, positions: np.ndarray, quaternions: np.
 def parse_frame(body: bytes) -> WaveFrame:
     """The first 6D (else 3D) component of a type-3 body; ValueError naming what is wrong."""
     if len(body) < 4:
-        raise ValueError(f"NDI Wave data frame of {len(body)} bytes has no component count")
+        raise SettingsError(f"NDI Wave data frame of {len(body)} bytes has no component count")
     (count,) = struct.unpack_from(">I", body, 0)
     pos, found = 4, {}
     for k in range(count):
         if pos + COMPONENT.size + 4 > len(body):
-            raise ValueError(f"NDI Wave data frame ends inside component {k + 1} of {count}")
+            raise SettingsError(f"NDI Wave data frame ends inside component {k + 1} of {count}")
         size, ctype, frame, time_us = COMPONENT.unpack_from(body, pos)
         if size < COMPONENT.size + 4 or pos + size > len(body):
-            raise ValueError(f"NDI Wave component {k + 1} claims {size} bytes; {len(body) - pos} are left")
+            raise SettingsError(f"NDI Wave component {k + 1} claims {size} bytes; {len(body) - pos} are left")
         if ctype in _TOOL and ctype not in found:
             (n_tools,) = struct.unpack_from(">I", body, pos + COMPONENT.size)
             start = pos + COMPONENT.size + 4
             need = n_tools * _TOOL[ctype].itemsize
             if start + need > pos + size:
-                raise ValueError(f"NDI Wave component {k + 1}: {n_tools} tools do not fit in {size} bytes")
+                raise SettingsError(f"NDI Wave component {k + 1}: {n_tools} tools do not fit in {size} bytes")
             found[ctype] = (frame, time_us, np.frombuffer(body, dtype=_TOOL[ctype], count=n_tools, offset=start))
         pos += size
     if not found:
-        raise ValueError("NDI Wave data frame has no 3D or 6D component")
+        raise SettingsError("NDI Wave data frame has no 3D or 6D component")
     frame, time_us, tools = found.get(C_6D) or found[C_3D]
     quats = tools["q"].astype(np.float64) if "q" in tools.dtype.names else None
     return WaveFrame(int(frame), int(time_us), tools["p"].astype(np.float64), quats)

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import SettingsError
+
 __all__ = [
     "BVH_TO_CANONICAL",
     "CANONICAL_TO_BVH",
@@ -52,7 +54,7 @@ def pole_channels(pole: int) -> tuple[str, int]:
 def _order_indices(order: str) -> list[int]:
     idx = [_AXES.index(ch) for ch in order.upper()]
     if len(idx) != 3 or len(set(idx)) != 3:
-        raise ValueError(f"Euler order must be a permutation of XYZ, got {order!r}")
+        raise SettingsError(f"Euler order must be a permutation of XYZ, got {order!r}")
     return idx
 
 

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from . import headcorr as _headcorr
+from .errors import MissingPackageError, SettingsError
 from .headcorr import align_occlusal, apply_transform, head_correct, log_step, occlusal_frame
 from .recording import Recording
 
@@ -56,7 +57,7 @@ def scipy_module(module: str):
     try:
         return importlib.import_module(f"scipy.{module}")
     except ImportError as exc:
-        raise ImportError("this processing step needs scipy, which Blender does not ship: install it into "
+        raise MissingPackageError("this processing step needs scipy, which Blender does not ship: install it into "
                           "Blender's Python (python -m pip install scipy) or process with ema2bvh") from exc
 
 
@@ -69,9 +70,9 @@ def _unit(v: np.ndarray) -> np.ndarray:
 def reject_rms(rec: Recording, rms_max: float) -> Recording:
     """Mark samples whose ``meta["extra"]["rms"]`` exceeds ``rms_max`` invalid (values kept)."""
     if "rms" not in rec.meta.get("extra", {}):
-        raise ValueError("this recording has no rms channel (meta['extra']['rms']) to reject samples by")
+        raise SettingsError("this recording has no rms channel (meta['extra']['rms']) to reject samples by")
     if not np.isfinite(rms_max) or rms_max <= 0:
-        raise ValueError(f"rms_max must be a positive number, got {rms_max!r}")
+        raise SettingsError(f"rms_max must be a positive number, got {rms_max!r}")
     with np.errstate(invalid="ignore"):
         bad = rec.valid & (np.asarray(rec.extra["rms"], dtype=np.float64) > rms_max)
     meta = log_step(copy.deepcopy(rec.meta), {"step": "reject_rms", "rms_max": float(rms_max),
@@ -90,9 +91,9 @@ def fill_gaps(rec: Recording, max_gap_s: float = 0.05, method: str = "pchip",
     ``rms_max`` first applies :func:`reject_rms`.
     """
     if method not in ("pchip", "linear"):
-        raise ValueError(f"method must be 'pchip' or 'linear', got {method!r}")
+        raise SettingsError(f"method must be 'pchip' or 'linear', got {method!r}")
     if not np.isfinite(max_gap_s) or max_gap_s < 0:
-        raise ValueError(f"max_gap_s must be a non-negative number of seconds, got {max_gap_s!r}")
+        raise SettingsError(f"max_gap_s must be a non-negative number of seconds, got {max_gap_s!r}")
     if rms_max is not None:
         rec = reject_rms(rec, rms_max)
     max_n = int(np.floor(max_gap_s * rec.sample_rate + 1e-9))
@@ -143,9 +144,9 @@ def lowpass(rec: Recording, cutoff_hz: float = 20.0, order: int = 5) -> Recordin
     signal = scipy_module("signal")
     nyquist = rec.sample_rate / 2.0
     if not np.isfinite(cutoff_hz) or not 0 < cutoff_hz < nyquist:
-        raise ValueError(f"cutoff must lie between 0 and the Nyquist frequency {nyquist:g} Hz, got {cutoff_hz!r}")
+        raise SettingsError(f"cutoff must lie between 0 and the Nyquist frequency {nyquist:g} Hz, got {cutoff_hz!r}")
     if int(order) != order or order < 1:
-        raise ValueError(f"order must be a positive integer, got {order!r}")
+        raise SettingsError(f"order must be a positive integer, got {order!r}")
     sos = signal.butter(int(order), cutoff_hz, fs=rec.sample_rate, output="sos")
     padlen = 3 * (2 * len(sos) + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum())))
     pos = rec.positions.copy()
@@ -194,9 +195,9 @@ def resample(rec: Recording, hz: float) -> Recording:
     renormalised.  Extras: floats linearly, booleans/integers from the nearest sample.
     """
     if not np.isfinite(hz) or hz <= 0:
-        raise ValueError(f"resample rate must be a positive number of Hz, got {hz!r}")
+        raise SettingsError(f"resample rate must be a positive number of Hz, got {hz!r}")
     if rec.n_frames == 0:
-        raise ValueError("cannot resample an empty recording")
+        raise SettingsError("cannot resample an empty recording")
     antialias = None
     src = rec
     if hz < rec.sample_rate:

@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from .errors import NoSuchNameError, SettingsError
+
 __all__ = ["Recording", "finite_rows"]
 
 #: meta keys that hold lists of coil names and follow select()/rename().
@@ -83,24 +85,24 @@ class Recording:
         self.coils = tuple(str(c) for c in self.coils)
         if len(set(self.coils)) != len(self.coils):
             dupes = sorted(c for c, k in Counter(self.coils).items() if k > 1)
-            raise ValueError(f"coil names must be unique, repeated: {dupes}")
+            raise SettingsError(f"coil names must be unique, repeated: {dupes}")
         n_coils = len(self.coils)
 
         times = np.asarray(self.times, dtype=np.float64)
         if times.ndim != 1:
-            raise ValueError(f"times must be 1-D (F,), got shape {times.shape}")
+            raise SettingsError(f"times must be 1-D (F,), got shape {times.shape}")
         n_frames = times.shape[0]
 
         positions = np.asarray(self.positions, dtype=np.float64)
         if positions.shape != (n_frames, n_coils, 3):
-            raise ValueError(
+            raise SettingsError(
                 f"positions must have shape (F, C, 3) = ({n_frames}, {n_coils}, 3), "
                 f"got {positions.shape}"
             )
         if self.orientations is not None:
             orientations = np.asarray(self.orientations, dtype=np.float64)
             if orientations.shape != (n_frames, n_coils, 3):
-                raise ValueError(
+                raise SettingsError(
                     f"orientations must have shape (F, C, 3) = ({n_frames}, {n_coils}, 3) "
                     f"or be None, got {orientations.shape}"
                 )
@@ -109,9 +111,9 @@ class Recording:
 
         valid = np.asarray(self.valid)
         if valid.shape != (n_frames, n_coils):
-            raise ValueError(f"valid must have shape (F, C) = ({n_frames}, {n_coils}), got {valid.shape}")
+            raise SettingsError(f"valid must have shape (F, C) = ({n_frames}, {n_coils}), got {valid.shape}")
         if valid.dtype != np.bool_:
-            raise ValueError(f"valid must be a boolean array, got dtype {valid.dtype}")
+            raise SettingsError(f"valid must be a boolean array, got dtype {valid.dtype}")
         if finite:
             valid = valid & finite_rows(positions)
             if orientations is not None:
@@ -119,9 +121,9 @@ class Recording:
 
         rate = float(self.sample_rate)
         if not np.isfinite(rate) or rate <= 0:
-            raise ValueError(f"sample_rate must be a positive number of Hz, got {self.sample_rate!r}")
+            raise SettingsError(f"sample_rate must be a positive number of Hz, got {self.sample_rate!r}")
         if n_frames > 1 and not np.all(np.diff(times) > 0):
-            raise ValueError("times must be strictly increasing")
+            raise SettingsError("times must be strictly increasing")
 
         self.times = times
         self.positions = positions
@@ -189,7 +191,7 @@ class Recording:
         try:
             return self.coils.index(coil)
         except ValueError:
-            raise KeyError(f"no coil {coil!r}; coils are {list(self.coils)}") from None
+            raise NoSuchNameError(f"no coil {coil!r}; coils are {list(self.coils)}") from None
 
     def position(self, coil: str) -> np.ndarray:
         """``(F, 3)`` trajectory of one coil in mm."""
@@ -253,7 +255,7 @@ class Recording:
         """Rename coils; names not in ``mapping`` are kept."""
         unknown = [k for k in mapping if k not in self.coils]
         if unknown:
-            raise KeyError(f"cannot rename unknown coils {unknown}; coils are {list(self.coils)}")
+            raise NoSuchNameError(f"cannot rename unknown coils {unknown}; coils are {list(self.coils)}")
         meta = copy.deepcopy(self.meta)
         for key in _COIL_LIST_KEYS:
             if key in meta:

@@ -28,7 +28,7 @@ from .ag500_track import STATUS, TrackOptions, rms_from_cost, track
 from .atomic import atomic_write
 from .axes import axis_to_phi_theta, phi_theta_to_axis
 from .carstens import Amplitudes, channel_coil_names, raw_to_recording, read_amplitudes
-from .errors import EmaFormatError
+from .errors import EmaFormatError, SettingsError
 from .recording import Recording
 
 __all__ = ["load_calibration", "solve_amplitude_file", "solve_amplitudes", "write_amp"]
@@ -50,10 +50,10 @@ def _check_factors(cal: np.ndarray, n_channels: int, path: PathLike | None) -> n
     if cal.ndim != 2 or cal.shape[1] != _AG500_TX or cal.shape[0] not in (1, n_channels):
         message = (f"calibration must hold 6 factors per channel: shape ({n_channels}, 6) or (6,), "
                    f"got {cal.shape}")
-        raise ValueError(message) if path is None else EmaFormatError(path, message)
+        raise SettingsError(message) if path is None else EmaFormatError(path, message)
     if not (np.isfinite(cal).all() and (cal != 0).all()):
         message = "calibration factors must be finite and non-zero"
-        raise ValueError(message) if path is None else EmaFormatError(path, message)
+        raise SettingsError(message) if path is None else EmaFormatError(path, message)
     return np.broadcast_to(cal, (n_channels, _AG500_TX)).astype(np.float64)
 
 
@@ -104,7 +104,7 @@ def write_amp(path: PathLike, amps: Amplitudes | np.ndarray) -> None:
     """
     raw = np.asarray(amps.amps if isinstance(amps, Amplitudes) else amps, dtype=np.float64)
     if raw.ndim != 3 or raw.shape[2] != _AG500_TX or not 1 <= raw.shape[1] <= _AG500_CHANNELS:
-        raise ValueError(f"AG500 amplitudes must have shape (F, C ≤ 12, 6), got {raw.shape}")
+        raise SettingsError(f"AG500 amplitudes must have shape (F, C ≤ 12, 6), got {raw.shape}")
     full = np.zeros((raw.shape[0], _AG500_CHANNELS, _AG500_TX))
     full[:, : raw.shape[1]] = raw
     with atomic_write(path, "wb") as fh:
@@ -116,7 +116,7 @@ def _start_poses(start, n_coils: int):
     s = np.asarray(start, dtype=np.float64)
     s = np.broadcast_to(s, (n_coils, 5)) if s.shape in ((5,), (1, 5), (n_coils, 5)) else None
     if s is None or not np.isfinite(s).all():
-        raise ValueError(f"start must be finite (x, y, z, phi, theta) of shape (5,) or ({n_coils}, 5)")
+        raise SettingsError(f"start must be finite (x, y, z, phi, theta) of shape (5,) or ({n_coils}, 5)")
     return s[:, :3].copy(), phi_theta_to_axis(s[:, 3], s[:, 4])
 
 
@@ -160,13 +160,13 @@ def solve_amplitudes(
         if a.ndim == 3 and a.shape[2] == 9:
             raise EmaFormatError(path, _AG501_MESSAGE)
         message = f"amplitudes must have shape (frames, channels, 6), got {a.shape}"
-        raise ValueError(message) if path is None else EmaFormatError(path, message)
+        raise SettingsError(message) if path is None else EmaFormatError(path, message)
     n_frames, n_coils, _ = a.shape
     cal = load_calibration(calibration, n_coils)
     names = channel_coil_names(n_coils, coil_names)
     if not (int(max_iter) >= 1 and float(tol) > 0 and float(max_radius_mm) > 0
             and (rms_max is None or float(rms_max) > 0)):
-        raise ValueError(f"need max_iter >= 1 and positive tol, max_radius_mm, rms_max; got {max_iter}, {tol}, "
+        raise SettingsError(f"need max_iter >= 1 and positive tol, max_radius_mm, rms_max; got {max_iter}, {tol}, "
                          f"{max_radius_mm}, {rms_max}")
     opts = TrackOptions(max_iter=int(max_iter), tol=float(tol), rms_max=None if rms_max is None else float(rms_max),
                         max_radius_mm=float(max_radius_mm))
@@ -180,7 +180,7 @@ def solve_amplitudes(
     usable = finite & ~inactive[None, :] & ~weak
     if not usable.any():
         message = "no usable amplitudes: all non-finite, zero or too weak for a sensor in the volume"
-        raise ValueError(message) if path is None else EmaFormatError(path, message, offset=0)
+        raise SettingsError(message) if path is None else EmaFormatError(path, message, offset=0)
     starts = None if start is None else _start_poses(start, n_coils)
     res = track(np.where(usable[..., None], a, 0.0), k, usable, opts, start=starts)
 

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_write
+from .errors import SettingsError
 from .recording import Recording
 
 __all__ = [
@@ -94,10 +95,10 @@ class SyntheticSpeaker:
                   "head_translation_max_mm": 0 <= self.head_translation_max_mm <= 50}
         for name, ok in checks.items():
             if not (np.isfinite(float(getattr(self, name))) and ok):
-                raise ValueError(f"SyntheticSpeaker.{name} out of range: {getattr(self, name)!r}")
+                raise SettingsError(f"SyntheticSpeaker.{name} out of range: {getattr(self, name)!r}")
         hinge = tuple(float(v) for v in self.hinge_mm)
         if len(hinge) != 3 or not np.all(np.isfinite(hinge)):
-            raise ValueError(f"hinge_mm must be three finite numbers, got {self.hinge_mm!r}")
+            raise SettingsError(f"hinge_mm must be three finite numbers, got {self.hinge_mm!r}")
         object.__setattr__(self, "hinge_mm", hinge)
 
     @property
@@ -424,7 +425,7 @@ def synthetic_audio(source: Recording | SyntheticSpeaker | GroundTruth | None = 
     opening (jaw angle, or jaw–ref distance for a Recording), F2 the tongue body.
     """
     if sample_rate <= 0:
-        raise ValueError(f"sample_rate must be positive, got {sample_rate!r}")
+        raise SettingsError(f"sample_rate must be positive, got {sample_rate!r}")
     env_f, front_f, frame_rate, duration, seed = _audio_controls(source)
     n = round(duration * sample_rate)
     t = np.arange(n) / sample_rate
@@ -452,9 +453,9 @@ def write_wav(path: str | os.PathLike, samples: np.ndarray, rate: int = 16000) -
     if data.ndim == 1:
         data = data[:, None]
     if data.ndim != 2 or data.shape[1] < 1:
-        raise ValueError(f"samples must have shape (N,) or (N, channels), got {np.shape(samples)}")
+        raise SettingsError(f"samples must have shape (N,) or (N, channels), got {np.shape(samples)}")
     if int(rate) != rate or rate <= 0:
-        raise ValueError(f"rate must be a positive whole number of Hz, got {rate!r}")
+        raise SettingsError(f"rate must be a positive whole number of Hz, got {rate!r}")
     pcm = np.round(np.clip(data, -1.0, 1.0) * 32767).astype("<i2")
     with atomic_write(path, "wb") as fh, wave.open(fh, "wb") as wav:
         wav.setnchannels(data.shape[1])

@@ -24,6 +24,7 @@ from typing import Any
 import bpy
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from ...ema_bvh.recording import Recording
 from ..geometry import keys
 from .anim import new_channels, object_fcurves, write_fcurve
@@ -76,7 +77,7 @@ def objects_by_role(collection: bpy.types.Collection) -> dict[str, bpy.types.Obj
         if "ema_coil" not in ob or not role:
             continue
         if role in found:
-            raise ValueError(f"role {role!r} is carried by both {found[role].name!r} and {ob.name!r}")
+            raise SettingsError(f"role {role!r} is carried by both {found[role].name!r} and {ob.name!r}")
         found[role] = ob
     return found
 
@@ -149,11 +150,11 @@ def _check_roles(roles: Mapping[str, str] | None, coils: tuple[str, ...]) -> dic
     roles = dict(roles or {})
     unknown = sorted(set(roles) - set(coils))
     if unknown:
-        raise ValueError(f"roles given for unknown coils {unknown}; coils are {list(coils)}")
+        raise SettingsError(f"roles given for unknown coils {unknown}; coils are {list(coils)}")
     taken: dict[str, str] = {}
     for coil, role in roles.items():
         if role and role in taken:
-            raise ValueError(f"role {role!r} given to both {taken[role]!r} and {coil!r}")
+            raise SettingsError(f"role {role!r} given to both {taken[role]!r} and {coil!r}")
         taken[role] = coil
     return roles
 
@@ -342,7 +343,7 @@ def coils_from_armature(
     dummy root of a single-root BVH (``__0``) is skipped.
     """
     if armature_ob is None or armature_ob.type != "ARMATURE":
-        raise ValueError(f"expected an armature object, got {getattr(armature_ob, 'type', armature_ob)!r}")
+        raise SettingsError(f"expected an armature object, got {getattr(armature_ob, 'type', armature_ob)!r}")
     scene = scene or bpy.context.scene
     name = armature_ob.name
     bones = [b.name for b in armature_ob.data.bones if not b.children]

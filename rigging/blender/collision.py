@@ -37,6 +37,7 @@ from collections.abc import Sequence
 import bpy
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from ..mesh.collision import MeshDistance, PenetrationTracker, penetration_summary
 from .anim import goto_frame
 from .parts import mesh_triangles
@@ -149,12 +150,12 @@ def add_collision(rig, *, offset_mm: float = 0.25, method: str = "project", reac
     without a tongue or maxilla, for an unknown method or a negative offset.
     """
     if method not in METHODS:
-        raise ValueError(f"collision method must be one of {', '.join(METHODS)}, got {method!r}")
+        raise SettingsError(f"collision method must be one of {', '.join(METHODS)}, got {method!r}")
     offset, limit = float(offset_mm), float(limit_mm)
     if not math.isfinite(offset) or offset < 0 or not math.isfinite(limit) or limit <= 0:
-        raise ValueError(f"need offset_mm >= 0 and limit_mm > 0, got {offset_mm!r} and {limit_mm!r}")
+        raise SettingsError(f"need offset_mm >= 0 and limit_mm > 0, got {offset_mm!r} and {limit_mm!r}")
     if rig.tongue is None or rig.maxilla is None:
-        raise ValueError("the rig has no tongue or no maxilla to collide")
+        raise SettingsError("the rig has no tongue or no maxilla to collide")
     remove_collision(rig)
     near, facing, inside = _groups(rig, reach_mm, rest_overlap_mm=rest_overlap_mm)
     if inside:
@@ -268,7 +269,7 @@ def measure_penetration(rig, frames: Sequence[float] | np.ndarray | None = None,
     if frames is None:
         coll = getattr(rig, "recording_collection", None)
         if coll is None:
-            raise ValueError("the rig is not inside a recording collection; pass frames")
+            raise SettingsError("the rig is not inside a recording collection; pass frames")
         frames = sample_frames(coll)
     frames = np.asarray(frames, dtype=np.float64).ravel()
     measure = MaxillaDepth(rig, max_distance_mm=max_distance_mm)

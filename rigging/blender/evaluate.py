@@ -33,6 +33,7 @@ from typing import Any
 import bpy
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from ..geometry.roles import tongue_roles
 from ..outputs.evaluate import (
     evaluate_leave_out,
@@ -139,13 +140,13 @@ def _pick_samples(n: int, frames: int | Sequence[int] | None) -> np.ndarray:
     if frames is None or isinstance(frames, (int, np.integer)):
         limit = MAX_SAMPLES if frames is None else int(frames)
         if limit < 2:
-            raise ValueError(f"need at least 2 samples to evaluate, got {limit}")
+            raise SettingsError(f"need at least 2 samples to evaluate, got {limit}")
         if n <= limit:
             return np.arange(n)
         return np.unique(np.round(np.linspace(0, n - 1, limit)).astype(np.int64))
     idx = np.unique(np.asarray(list(frames), dtype=np.int64))
     if idx.size < 2 or idx[0] < 0 or idx[-1] >= n:
-        raise ValueError(f"samples to evaluate must be at least 2 indices in 0…{n - 1}")
+        raise SettingsError(f"samples to evaluate must be at least 2 indices in 0…{n - 1}")
     return idx
 
 
@@ -167,7 +168,7 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
     rig = resolve_rig(rig_or_collection)
     scene = scene or bpy.context.scene
     if scene != bpy.context.scene:
-        raise ValueError("sample_rig works on the active scene")
+        raise SettingsError("sample_rig works on the active scene")
     coll = recording_collection_of(rig)
     info = recording_info(coll)
     s = float(info.get("scale_m_per_mm", rig.scale))
@@ -180,7 +181,7 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
     coils = find_coils(coll)
     missing = sorted(c for c in roles.values() if c not in coils)
     if missing:
-        raise ValueError(f"the rig's coils {missing} are not in recording {coll.name!r}")
+        raise SettingsError(f"the rig's coils {missing} are not in recording {coll.name!r}")
     order = list(roles)
     coil_obs = [coils[roles[r]] for r in order]
     tongue, mandible = rig.tongue, rig.mandible
@@ -263,9 +264,9 @@ def save_evaluation(rig_or_collection: Any, json_path: str | os.PathLike | None 
         if path is not None:
             p = Path(path)
             if p.suffix.lower() != suffix:
-                raise ValueError(f"{path}: expected a {suffix} file")
+                raise SettingsError(f"{path}: expected a {suffix} file")
             if not p.expanduser().resolve().parent.is_dir():
-                raise ValueError(f"{path}: folder {p.expanduser().resolve().parent} does not exist")
+                raise SettingsError(f"{path}: folder {p.expanduser().resolve().parent} does not exist")
     if leave_out is not None:
         return _save_left_out(rig_or_collection, json_path, plot_path, frames=frames, jaw=jaw, leave_out=leave_out,
                               meshes=meshes)

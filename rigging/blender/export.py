@@ -35,6 +35,7 @@ from typing import Any
 import bpy
 import numpy as np
 
+from ...ema_bvh.errors import EmaError, SettingsError
 from ..outputs.glb import add_weights_animation
 from ..outputs.paths import check_output_path
 from ..outputs.trs_split import continuous_quaternions, split_shear
@@ -89,7 +90,7 @@ def resolve_rig(rig_or_collection: Any) -> Any:
     rig = find_rig(coll) if isinstance(coll, bpy.types.Collection) else None
     if rig is None or rig.tongue is None or rig.armature is None:
         name = getattr(rig_or_collection, "name", rig_or_collection)
-        raise ValueError(f"{name!r} has no built rig (build one first: ema-rig build / the Build Rig button)")
+        raise SettingsError(f"{name!r} has no built rig (build one first: ema-rig build / the Build Rig button)")
     return rig
 
 
@@ -108,10 +109,10 @@ def export_frames(rig: Any, frame_step: float | None = None) -> np.ndarray:
     """Whole scene frames from the recording's first to its last sample, every ``frame_step`` (default 1)."""
     step = 1 if frame_step is None else int(frame_step)
     if step < 1 or (frame_step is not None and step != frame_step):
-        raise ValueError(f"frame step must be a whole number >= 1, got {frame_step!r}")
+        raise SettingsError(f"frame step must be a whole number >= 1, got {frame_step!r}")
     frames = sample_frames(recording_collection_of(rig))
     if not len(frames):
-        raise ValueError("the recording has no samples to export")
+        raise SettingsError("the recording has no samples to export")
     first, last = math.ceil(frames[0] - 1e-6), max(math.ceil(frames[0] - 1e-6), math.floor(frames[-1] + 1e-6))
     out = np.arange(first, last + 1, step, dtype=np.int64)
     return out if out[-1] == last else np.append(out, last)
@@ -346,7 +347,7 @@ def export_gltf(rig: Any, out_path: str | os.PathLike, *, frame_step: int | None
     rig = resolve_rig(rig)
     scene = scene or bpy.context.scene
     if scene != bpy.context.scene:
-        raise ValueError("export_gltf works on the active scene")
+        raise SettingsError("export_gltf works on the active scene")
     frames = export_frames(rig, frame_step)
     if bpy.context.mode != "OBJECT" and bpy.context.active_object is not None:
         bpy.ops.object.mode_set(mode="OBJECT")
@@ -374,11 +375,11 @@ def export_gltf(rig: Any, out_path: str | os.PathLike, *, frame_step: int | None
                 with _only(view_layer, coll):
                     result = bpy.ops.export_scene.gltf(filepath=str(tmp), **options)
             except RuntimeError as exc:
-                raise RuntimeError(f"{out}: Blender's glTF exporter failed: {exc}") from None
+                raise EmaError(f"{out}: Blender's glTF exporter failed: {exc}") from None
             finally:
                 logger.removeFilter(quiet)
             if result != {"FINISHED"} or not tmp.is_file():
-                raise RuntimeError(f"{out}: Blender's glTF exporter did not write the file ({', '.join(result)})")
+                raise EmaError(f"{out}: Blender's glTF exporter did not write the file ({', '.join(result)})")
             if morph[0] is not None:
                 fps = scene.render.fps / scene.render.fps_base
                 add_weights_animation(tmp, "tongue", (frames - frames[0]) / fps, morph[0])

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 import bpy
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from .anim import evaluated_vertices
 
 __all__ = ["RESIDUAL_MM", "add_residual_keys", "extra_modifiers", "residual_offsets", "skin_weights"]
@@ -59,7 +60,7 @@ def residual_offsets(live: bpy.types.Object, skinned: bpy.types.Object, scene: b
     """
     n = len(live.data.vertices)
     if len(skinned.data.vertices) != n:
-        raise ValueError("the tongue copy does not have the live tongue's vertices")
+        raise SettingsError("the tongue copy does not have the live tongue's vertices")
     buf = np.empty(3 * n, dtype=np.float32)
     to_local = np.linalg.inv(np.array(live.matrix_world)[:3, :3])
     keep_idx, keep = [], []

@@ -22,6 +22,7 @@ import bpy
 import numpy as np
 from bpy_extras import anim_utils
 
+from ...ema_bvh.errors import SettingsError
 from ...ema_bvh.kinematics import Palate, compute_signals, parse_signal, smooth
 from ...ema_bvh.labels import Label, read_labels
 from ...ema_bvh.landmarks import (
@@ -56,7 +57,7 @@ def signal_target(recording: bpy.types.Collection) -> bpy.types.Object:
     source = bpy.data.objects.get(str(recording_info(recording).get("armature", "")))
     if source is not None and source.type == "ARMATURE":
         return source
-    raise ValueError(f"{recording.name!r} has no rig: build the rig first (the signals go on its armature)")
+    raise SettingsError(f"{recording.name!r} has no rig: build the rig first (the signals go on its armature)")
 
 
 def _channelbag(ob: bpy.types.Object, name: str, created: list) -> Any:
@@ -117,12 +118,12 @@ def add_signal_curves(recording: bpy.types.Collection, signals: Sequence[str] | 
     rec, frames = recording_from_collection(recording, scene)
     columns = [c for s in compute_signals(rec, signals, filter_hz=filter_hz, palate=palate) for c in s.columns()]
     if not columns:  # pragma: no cover - compute_signals refuses an empty list
-        raise ValueError("no signals")
+        raise SettingsError("no signals")
     values = np.column_stack([c[1] for c in columns])
     ok = np.isfinite(values)
     dead = [name for (name, _), any_ok in zip(columns, ok.any(axis=0), strict=True) if not any_ok]
     if dead:
-        raise ValueError(f"no valid sample for {', '.join(dead)}")
+        raise SettingsError(f"no valid sample for {', '.join(dead)}")
     held = keys.hold_invalid(values[:, :, None], ok)[:, :, 0]
     if replace:
         remove_signal_curves(ob)
@@ -169,7 +170,7 @@ def add_landmark_markers(recording: bpy.types.Collection, signal: str, *, scene:
 
     scene = scene or bpy.context.scene
     if (windows is None) == (labels is None):
-        raise ValueError("give either windows or labels")
+        raise SettingsError("give either windows or labels")
     rec, frames = recording_from_collection(recording, scene)
     spec = parse_signal(signal, rec.coils)
     if isinstance(labels, (str, os.PathLike)):

@@ -18,6 +18,7 @@ from pathlib import Path
 import bpy
 
 from ...ema_bvh.audio import ema_time_to_frame
+from ...ema_bvh.errors import SettingsError
 from ...ema_bvh.labels import LABEL_SUFFIXES, Label, find_companion, read_labels
 from .coils import recording_info
 
@@ -87,7 +88,7 @@ def add_labels_for_recording(scene: bpy.types.Scene, recording: bpy.types.Collec
 
     info = recording_info(recording)
     if not info:
-        raise ValueError(f"{getattr(recording, 'name', recording)!r} is not an EMA recording collection")
+        raise SettingsError(f"{getattr(recording, 'name', recording)!r} is not an EMA recording collection")
     frames = sample_frames(recording, scene=scene)
     return add_label_markers(scene, labels, t0_s=float(info.get("time_start_s", 0.0)), offset_s=offset_s,
                              frame_start=float(frames[0]) if len(frames) else 1.0, replace=replace)

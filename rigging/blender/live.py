@@ -27,6 +27,7 @@ from typing import Any
 import bpy
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from ...ema_bvh.live import LiveCorrector, LiveError, LiveRecorder, LiveSource, StreamLost
 from ..geometry import keys
 from .coils import find_coils, recording_info, remove_recording
@@ -157,9 +158,9 @@ def start_live(scene: bpy.types.Scene | None = None, *, name: str | None = None,
         else:
             info = recording_info(recording)
             if not info:
-                raise ValueError(f"collection {recording.name!r} is not an EMA recording")
+                raise SettingsError(f"collection {recording.name!r} is not an EMA recording")
             if info.get("source") == "blender-armature":
-                raise ValueError(f"{recording.name}: coils that follow an armature cannot be driven live")
+                raise SettingsError(f"{recording.name}: coils that follow an armature cannot be driven live")
             collection, built = recording, False
             bind = _collection_bind(recording, scene) if (reference or occlusal) else None
             corrector = LiveCorrector(bind, reference, occlusal)
@@ -170,7 +171,7 @@ def start_live(scene: bpy.types.Scene | None = None, *, name: str | None = None,
         by_name = find_coils(collection)
         coils = [by_name.get(c) for c in lay.coils]
         if not any(coils):
-            raise ValueError(f"{source.label}: none of its coils ({', '.join(lay.coils[:8])}) is in "
+            raise SettingsError(f"{source.label}: none of its coils ({', '.join(lay.coils[:8])}) is in "
                              f"{collection.name}")
         scale = float(recording_info(collection).get("scale_m_per_mm", 0.001) or 0.001)
         detached = _detach_actions([ob for ob in coils if ob is not None])

@@ -17,9 +17,11 @@ from typing import Any
 import bpy
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from ..mesh.prep import PreparedMesh, clean_mesh, mesh_report
+from .parts import mesh_triangles
 
-__all__ = ["bvh_hausdorff", "decimate_in_blender", "prepare_mesh_in_blender"]
+__all__ = ["bvh_hausdorff", "decimate_in_blender", "prepare_mesh_in_blender", "prepare_object"]
 
 
 def _evaluated_decimate(vertices: np.ndarray, faces: np.ndarray, ratio: float,
@@ -101,12 +103,44 @@ def prepare_mesh_in_blender(vertices: np.ndarray, faces: np.ndarray, target_vert
     """Clean and decimate a mesh (mm) with Blender's tools; the report has the keys of :func:`..mesh.prep.prepare_mesh`."""
     v0, f0 = np.asarray(vertices, dtype=float), np.asarray(faces, dtype=np.int64)
     if v0.ndim != 2 or v0.shape[1] != 3 or f0.ndim != 2 or f0.shape[1] != 3 or not len(f0):
-        raise ValueError(f"expected vertices (V, 3) and triangles (T, 3), got {v0.shape} and {f0.shape}")
+        raise SettingsError(f"expected vertices (V, 3) and triangles (T, 3), got {v0.shape} and {f0.shape}")
     v, f, parts = clean_mesh(v0, f0, min_part_fraction)
     parts["cleaned_vertices"] = len(v)
     if target_vertices is not None and len(v) > int(target_vertices):
         v, f = decimate_in_blender(v, f, int(target_vertices), scene)
     if not len(f):
-        raise ValueError("decimation left no faces: raise the target vertex count")
+        raise SettingsError("decimation left no faces: raise the target vertex count")
     report: dict[str, Any] = mesh_report(v0, f0, v, f, parts, target_vertices, bvh_hausdorff(v0, f0, v, f))
     return PreparedMesh(v, f, report)
+
+
+def prepare_object(ob: bpy.types.Object, target_vertices: int, *, scale_m_per_mm: float = 0.001,
+                   scene: bpy.types.Scene | None = None) -> dict[str, Any]:
+    """Clean and decimate a mesh object's own mesh (modifiers not applied) in place; returns the report.
+
+    The mesh is prepared in world millimetres and given back in the object's space as a new mesh
+    (materials kept; UVs, vertex groups and shape keys are not carried over).
+    """
+    co, faces = mesh_triangles(ob.data)
+    if not len(faces):
+        raise SettingsError(f"mesh object {ob.name!r} has no faces")
+    world = np.array(ob.matrix_world, dtype=np.float64)
+    if abs(np.linalg.det(world[:3, :3])) < 1e-12:
+        raise SettingsError(f"mesh object {ob.name!r} has a flat (singular) transform: apply or reset its scale")
+    scale = float(scale_m_per_mm)
+    prepared = prepare_mesh_in_blender((co @ world[:3, :3].T + world[:3, 3]) / scale, faces, int(target_vertices),
+                                       scene=scene)
+    back = np.linalg.inv(world)
+    verts = (prepared.vertices * scale) @ back[:3, :3].T + back[:3, 3]
+    old = ob.data
+    name = old.name
+    new = bpy.data.meshes.new(name)
+    new.from_pydata(verts.tolist(), [], prepared.faces.tolist())
+    new.validate()
+    for mat in old.materials:
+        new.materials.append(mat)
+    ob.data = new
+    if old.users == 0:
+        bpy.data.meshes.remove(old)
+        new.name = name
+    return prepared.report

@@ -14,6 +14,8 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = [
     "CURVE_RESOLUTION",
     "add_hooks",
@@ -72,13 +74,13 @@ def blend_file_meshes(path: str, names: Sequence[str], *, scale_mm: float = 1.0,
     with bpy.data.libraries.load(str(path)) as (src, dst):
         missing = [n for n in names if n not in src.objects]
         if missing:
-            raise ValueError(f"{path}: no object(s) {missing}; it has {sorted(src.objects)}")
+            raise SettingsError(f"{path}: no object(s) {missing}; it has {sorted(src.objects)}")
         dst.objects = list(names)
     out = {}
     try:
         for name, ob in zip(names, dst.objects, strict=True):
             if ob.type != "MESH":
-                raise ValueError(f"{path}: object {name!r} is a {ob.type}, not a mesh")
+                raise SettingsError(f"{path}: object {name!r} is a {ob.type}, not a mesh")
             v, f = mesh_triangles(ob.data)
             m = _file_world(ob)
             out[name] = transform_mesh(v @ m[:3, :3].T + m[:3, 3], f, scale_mm, axes_matrix(axes))
@@ -310,7 +312,7 @@ def object_mesh_mm(ob: bpy.types.Object, *, scale_m_per_mm: float = 0.001,
                    depsgraph: bpy.types.Depsgraph | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(vertices (V, 3) mm, triangles (T, 3))`` of ``ob``'s evaluated mesh in world space."""
     if ob is None or ob.type != "MESH":
-        raise ValueError(f"expected a mesh object, got {getattr(ob, 'name', ob)!r}")
+        raise SettingsError(f"expected a mesh object, got {getattr(ob, 'name', ob)!r}")
     depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
     evaluated = ob.evaluated_get(depsgraph)
     try:
@@ -319,5 +321,5 @@ def object_mesh_mm(ob: bpy.types.Object, *, scale_m_per_mm: float = 0.001,
     finally:
         evaluated.to_mesh_clear()
     if not len(tris):
-        raise ValueError(f"mesh object {ob.name!r} has no faces")
+        raise SettingsError(f"mesh object {ob.name!r} has no faces")
     return (co @ matrix[:3, :3].T + matrix[:3, 3]) / float(scale_m_per_mm), tris

@@ -29,6 +29,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 
+from ...ema_bvh.errors import EmaError, SettingsError
 from ...ema_bvh.recording import Recording
 from ..geometry.head_frame import correct_for_rig
 from ..outputs.paths import check_output_path
@@ -94,7 +95,7 @@ class RenderResult:
 def set_fps(scene: bpy.types.Scene, fps: float) -> None:
     """Set the scene frame rate (``fps / fps_base``) to ``fps`` Hz; do it before adding a recording."""
     if not (fps > 0 and math.isfinite(fps)):
-        raise ValueError(f"fps must be positive, got {fps!r}")
+        raise SettingsError(f"fps must be positive, got {fps!r}")
     whole = max(1, math.ceil(fps - 1e-9))
     scene.render.fps, scene.render.fps_base = whole, whole / fps
 
@@ -105,7 +106,7 @@ def scene_points(scene: bpy.types.Scene, rig: Rig, samples: int = 16, frame: str
     ``samples`` frames spread over the range.  ``frame="rig"`` leaves out the head reference coils.
     """
     if frame not in FRAMINGS:
-        raise ValueError(f"frame {frame!r}: expected one of {', '.join(FRAMINGS)}")
+        raise SettingsError(f"frame {frame!r}: expected one of {', '.join(FRAMINGS)}")
     rec, _ = rig_recording(rig, scene)
     keep = [i for i, c in enumerate(rec.coils) if frame == "all" or c not in rig.spec.references]
     pts = [rec.positions[:, keep][rec.valid[:, keep]] * rig.scale]
@@ -121,7 +122,7 @@ def scene_points(scene: bpy.types.Scene, rig: Rig, samples: int = 16, frame: str
     allp = np.concatenate([p.reshape(-1, 3) for p in pts])
     allp = allp[np.all(np.isfinite(allp), axis=1)]
     if not len(allp):
-        raise ValueError("nothing to frame: no valid coil sample and no mesh")
+        raise SettingsError("nothing to frame: no valid coil sample and no mesh")
     return allp
 
 
@@ -228,7 +229,7 @@ def _style(scene: bpy.types.Scene, rig: Rig, recording: bpy.types.Collection, re
 def _even(size: Sequence[int]) -> tuple[int, int]:
     w, h = (int(v) for v in size)
     if w < 16 or h < 16 or w % 2 or h % 2:
-        raise ValueError(f"resolution {w}x{h}: width and height must be even and at least 16 (H.264)")
+        raise SettingsError(f"resolution {w}x{h}: width and height must be even and at least 16 (H.264)")
     return w, h
 
 
@@ -246,14 +247,14 @@ def setup_render(scene: bpy.types.Scene, rig: Rig, *, view: str = "sagittal",
     "↑ up" in the corner of the sagittal view (alone, not beside the oblique one).
     """
     if view not in VIEWS:
-        raise ValueError(f"view {view!r}: expected one of {', '.join(VIEWS)}")
+        raise SettingsError(f"view {view!r}: expected one of {', '.join(VIEWS)}")
     if render_aa not in AA_MODES:
-        raise ValueError(f"render_aa {render_aa!r}: expected one of {', '.join(AA_MODES)}")
+        raise SettingsError(f"render_aa {render_aa!r}: expected one of {', '.join(AA_MODES)}")
     if face not in ("left", "right"):
-        raise ValueError(f"face {face!r}: expected left or right")
+        raise SettingsError(f"face {face!r}: expected left or right")
     rate = scene.render.fps / scene.render.fps_base
     if fps is not None and abs(fps - rate) > 1e-6:
-        raise ValueError(f"the scene runs at {rate:g} fps and its keys sit on those frames; "
+        raise SettingsError(f"the scene runs at {rate:g} fps and its keys sit on those frames; "
                          f"build it at {fps:g} fps (set_fps before adding the recording)")
     w, h = _even(resolution)
     coll = recording_collection_of(rig)
@@ -320,7 +321,7 @@ def add_captions(setup: RenderSetup, labels: Sequence[Any], audio_start_s: float
                  size: float = 0.07) -> list[Any]:
     """A sequencer TEXT strip per label at the bottom of the frame (needs a composite output scene)."""
     if setup.scene == setup.source:
-        raise ValueError("captions need a composite output scene: setup_render(..., composite=True)")
+        raise SettingsError("captions need a composite output scene: setup_render(..., composite=True)")
     editor = setup.scene.sequence_editor
     first, last = setup.scene.frame_start, setup.scene.frame_end
     strips = []
@@ -355,11 +356,11 @@ def add_data_strip(setup: RenderSetup, rec: Recording, rows: Sequence[str], *, w
 
     sc = setup.scene
     if sc == setup.source:
-        raise ValueError("the data strip needs a composite output scene: setup_render(..., composite=True)")
+        raise SettingsError("the data strip needs a composite output scene: setup_render(..., composite=True)")
     w_out, h_view = sc.render.resolution_x, setup.size[1]
     sh = int(height if height is not None else round(0.3 * h_view) * 2)
     if sh < 16 or sh % 2:
-        raise ValueError(f"strip height {sh}: must be even and at least 16 px (H.264)")
+        raise SettingsError(f"strip height {sh}: must be even and at least 16 px (H.264)")
     r = sc.render
     rate = r.fps / r.fps_base
     n = sc.frame_end - sc.frame_start + 1
@@ -462,7 +463,7 @@ def render_video(setup: RenderSetup, out_path: str | os.PathLike, *, stereo: boo
     try:
         result = bpy.ops.render.render(animation=True, scene=sc.name)
         if result != {"FINISHED"} or not produced.is_file() or produced.stat().st_size == 0:
-            raise RuntimeError(f"{out}: Blender did not write the video ({', '.join(result)})")
+            raise EmaError(f"{out}: Blender did not write the video ({', '.join(result)})")
         os.replace(produced, out)
     finally:
         bpy.app.handlers.render_write.remove(on_write)

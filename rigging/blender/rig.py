@@ -41,6 +41,7 @@ from typing import Any
 import bpy
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from ...ema_bvh.recording import Recording
 from ..geometry.head_frame import HeadCorrection, correct_for_rig
 from ..geometry.hinge import HingeFit
@@ -149,7 +150,7 @@ def build_rig(recording_collection: bpy.types.Collection | Recording, spec: RigS
         coll = recording_collection
         info = recording_info(coll)
         if not info:
-            raise ValueError(f"collection {coll.name!r} is not an EMA recording (no 'ema_recording')")
+            raise SettingsError(f"collection {coll.name!r} is not an EMA recording (no 'ema_recording')")
         if recording is not None:
             rec, frames = recording, sample_frames(coll, recording, scene)
         else:

@@ -16,6 +16,7 @@ from typing import Any
 import bpy
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from ...ema_bvh.recording import Recording
 from ..geometry import keys
 from ..geometry.roles import ROLES, TONGUE_ROLES, coil_medians, default_references, default_roles
@@ -88,7 +89,7 @@ def recording_from_collection(coll: bpy.types.Collection, scene: bpy.types.Scene
     ori = None
     names = [c for c in info.get("coils", list(coil_obs)) if c in coil_obs]
     if not names:
-        raise ValueError(f"recording {coll.name!r} has no coil objects")
+        raise SettingsError(f"recording {coll.name!r} has no coil objects")
     s = float(info.get("scale_m_per_mm", 0.001))
     live = [c for c in names if not coil_obs[c].get("ema_never_valid", False)]
     if live and all(_keyed(coil_obs[c]) for c in live):
@@ -100,7 +101,7 @@ def recording_from_collection(coll: bpy.types.Collection, scene: bpy.types.Scene
                 continue
             cols = [fcurve_keys(coil_obs[c], "location", a) for a in range(3)]
             if any(len(k) != len(frames) for k in cols):
-                raise ValueError(f"coil {c!r} has {len(cols[0])} keys, expected {len(frames)}")
+                raise SettingsError(f"coil {c!r} has {len(cols[0])} keys, expected {len(frames)}")
             pos[:, i] = np.column_stack([k[:, 1] for k in cols]) / s
             valid[:, i] = _valid_from_keys(coil_obs[c], frames)
         rate = float(info.get("sample_rate_hz") or 0.0)
@@ -178,7 +179,7 @@ def default_spec(coll: bpy.types.Collection, rec: Recording | None = None) -> Ri
 def recording_collection_of(rig: Any) -> bpy.types.Collection:
     """The recording collection a :class:`.rig.Rig` sits in; ValueError when it sits in none."""
     if rig.recording_collection is None:
-        raise ValueError(f"rig {rig.collection.name!r} is not inside a recording collection")
+        raise SettingsError(f"rig {rig.collection.name!r} is not inside a recording collection")
     return rig.recording_collection
 
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import bpy
 
+from ...ema_bvh.errors import EmaError, SettingsError
 from ...ema_bvh.recording import Recording
 from ..outputs.paths import check_output_path
 from ..plan.spec import RigSpec
@@ -62,7 +63,7 @@ def save_blend(path: str | os.PathLike) -> Path:
     try:
         result = bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=False, check_existing=False)
         if result != {"FINISHED"} or not tmp.is_file():
-            raise RuntimeError(f"{out}: Blender did not save the file ({', '.join(result)})")
+            raise EmaError(f"{out}: Blender did not save the file ({', '.join(result)})")
         os.replace(tmp, out)
     finally:
         for leftover in (tmp, tmp.with_name(tmp.name + "1")):  # .blend1: Blender's backup copy
@@ -82,7 +83,7 @@ def add_sound_strip(scene: bpy.types.Scene, wav_path: str | os.PathLike, *,
     """
     path = Path(wav_path).resolve()
     if not path.is_file():
-        raise ValueError(f"{wav_path}: no such sound file")
+        raise SettingsError(f"{wav_path}: no such sound file")
     t0 = float(recording_info(recording).get("time_start_s", 0.0)) if recording is not None else 0.0
     frame = float(frame_start) + (float(audio_start_s) - t0) * scene.render.fps / scene.render.fps_base
     editor = scene.sequence_editor or scene.sequence_editor_create()

@@ -11,6 +11,7 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
+from .args import failure_message
 from .build import add_build, add_demo
 from .evaluate import add_evaluate, add_export
 from .kinematics import add_kinematics, add_landmarks
@@ -76,8 +77,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (ValueError, OSError, RuntimeError) as exc:
-        print("ema-rig: error: " + " | ".join(str(exc).splitlines()), file=sys.stderr)
+    except Exception as exc:  # the error policy: ema_bvh.errors
+        print(failure_message(exc), file=sys.stderr)
         return 1
 
 

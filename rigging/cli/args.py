@@ -9,12 +9,15 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import sys
+import traceback
 from pathlib import Path
 from typing import Any
 
+from ...ema_bvh.errors import MissingPackageError, SettingsError, failure_line, is_reported
 from ..plan.spec import RigSpec
 
-__all__ = ["LAYOUTS", "NO_BPY", "add_spec_flags", "missing_module", "parse_axes", "parse_units",
+__all__ = ["LAYOUTS", "NO_BPY", "add_spec_flags", "failure_message", "missing_module", "parse_axes", "parse_units",
            "print_head_correction", "read_input", "spec_from_args"]
 
 _PARTS = ("tongue", "maxilla", "mandible")
@@ -23,10 +26,21 @@ NO_BPY = ("needs Blender's bpy module: pip install 'ema-rig[blender]', or run it
            "blender -b --python <ema_rig>/rigging/cli/batch.py -- {command} …")
 
 
-def missing_module(exc: ImportError, command: str) -> RuntimeError:
+def failure_message(exc: BaseException, source: object | None = None) -> str:
+    """The ``ema-rig: error: …`` line for ``exc`` (naming ``source`` when the message does not); for a bug
+    (:func:`~ema_rig.ema_bvh.errors.is_reported` False) its traceback is printed to stderr first."""
+    if not is_reported(exc):
+        traceback.print_exception(exc, file=sys.stderr)
+    line = failure_line(exc)
+    if source is not None and str(source) not in line:
+        line = f"{source}: {line}"
+    return "ema-rig: error: " + line
+
+
+def missing_module(exc: ImportError, command: str) -> MissingPackageError:
     """A one-line error for a package this Python lacks (Blender's own Python has no scipy, for one)."""
     name = exc.name or str(exc)
-    return RuntimeError(f"ema-rig {command} needs the Python package {name!r}, which is not installed here"
+    return MissingPackageError(f"ema-rig {command} needs the Python package {name!r}, which is not installed here"
                         f" (inside Blender: install it into Blender's Python, or use pip's bpy module)")
 
 
@@ -139,7 +153,7 @@ def spec_from_args(args: argparse.Namespace, rec: Any) -> RigSpec:
         mesh = getattr(args, part)
         if mesh:
             if not Path(mesh).is_file():
-                raise ValueError(f"{mesh}: no such {part} mesh file")
+                raise SettingsError(f"{mesh}: no such {part} mesh file")
             fields[f"{part}_mesh"] = os.path.abspath(mesh)
         for key in ("units", "axes", "frame"):
             value = getattr(args, f"{part}_{key}", None)

@@ -13,6 +13,7 @@ import argparse
 import time
 from pathlib import Path
 
+from ...ema_bvh.errors import EmaError, SettingsError
 from .args import (
     LAYOUTS,
     NO_BPY,
@@ -36,7 +37,7 @@ def _labels(args: argparse.Namespace) -> Path | None:
         return None
     path = Path(args.labels)
     if not path.is_file():
-        raise ValueError(f"{args.labels}: no such label file")
+        raise SettingsError(f"{args.labels}: no such label file")
     return path
 
 
@@ -49,7 +50,7 @@ def _build(args: argparse.Namespace) -> int:
     try:
         import bpy  # fail here, before any work, when Blender is missing
     except ImportError:
-        raise RuntimeError("ema-rig build " + NO_BPY.format(command="build")) from None
+        raise EmaError("ema-rig build " + NO_BPY.format(command="build")) from None
     from ..blender.scene import build_scene, new_scene, save_blend
 
     labels = _labels(args)  # a missing --labels file fails before the build
@@ -104,7 +105,7 @@ def _demo(args: argparse.Namespace) -> int:
     try:
         import bpy  # noqa: F401
     except ImportError:
-        raise RuntimeError("ema-rig demo " + NO_BPY.format(command="demo")) from None
+        raise EmaError("ema-rig demo " + NO_BPY.format(command="demo")) from None
     from .demo import run_demo
 
     out = Path(args.output_dir)

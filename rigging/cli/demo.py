@@ -13,6 +13,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = ["DEMO_STEPS", "Demo", "DemoStep", "run_demo"]
 
 
@@ -160,7 +162,7 @@ def run_demo(out_dir: str | Path, *, duration_s: float = 3.0, seed: int = 0,
              steps: Sequence[DemoStep] | None = None, log: Callable[[str], None] | None = None) -> Demo:
     """Run ``steps`` (default :data:`DEMO_STEPS`) into ``out_dir`` (created); returns the final state."""
     if not duration_s > 0:
-        raise ValueError(f"duration must be positive, got {duration_s!r} s")
+        raise SettingsError(f"duration must be positive, got {duration_s!r} s")
     demo = Demo(out_dir=Path(out_dir), duration_s=float(duration_s), seed=int(seed))
     demo.out_dir.mkdir(parents=True, exist_ok=True)
     for name, step in (DEMO_STEPS if steps is None else steps):

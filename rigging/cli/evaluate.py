@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ...ema_bvh.errors import EmaError, SettingsError
 from .args import NO_BPY, add_spec_flags, missing_module, print_head_correction, read_input, spec_from_args
 
 __all__ = ["add_evaluate", "add_export", "format_result", "rig_from_input"]
@@ -29,7 +30,7 @@ def _need_bpy(command: str) -> None:
     try:
         import bpy  # noqa: F401
     except ImportError:
-        raise RuntimeError(f"ema-rig {command} " + NO_BPY.format(command=command)) from None
+        raise EmaError(f"ema-rig {command} " + NO_BPY.format(command=command)) from None
 
 
 def _rig_from_blend(args: argparse.Namespace, command: str = "") -> Any:
@@ -41,24 +42,24 @@ def _rig_from_blend(args: argparse.Namespace, command: str = "") -> Any:
     keep = ("leave_out",) if command == "evaluate" else ()  # evaluate rebuilds the rig without the coil
     given = [f"--{f.replace('_', '-')}" for f in _SPEC_FLAGS if f not in keep and getattr(args, f, None) is not None]
     if given:
-        raise ValueError(f"{args.input}: {', '.join(given)} describe a new rig; a .blend input keeps its own rig")
+        raise SettingsError(f"{args.input}: {', '.join(given)} describe a new rig; a .blend input keeps its own rig")
     path = Path(args.input)
     if not path.is_file():
-        raise ValueError(f"{args.input}: no such .blend file")
+        raise SettingsError(f"{args.input}: no such .blend file")
     result = bpy.ops.wm.open_mainfile(filepath=str(path.resolve()))
     if result != {"FINISHED"}:
-        raise RuntimeError(f"{args.input}: Blender could not open it ({', '.join(result)})")
+        raise EmaError(f"{args.input}: Blender could not open it ({', '.join(result)})")
     rigged = [c for c in recording_collections(bpy.context.scene) if find_rig(c) is not None]
     names = [str(recording_info(c).get("name", c.name)) for c in rigged]
     if not rigged:
-        raise ValueError(f"{args.input}: no rigged recording in this file's active scene (run ema-rig build)")
+        raise SettingsError(f"{args.input}: no rigged recording in this file's active scene (run ema-rig build)")
     if args.recording is None:
         if len(rigged) > 1:
-            raise ValueError(f"{args.input}: several rigged recordings ({', '.join(names)}): pick one "
+            raise SettingsError(f"{args.input}: several rigged recordings ({', '.join(names)}): pick one "
                              "with --recording")
         return find_rig(rigged[0])
     if args.recording not in names:
-        raise ValueError(f"{args.input}: no rigged recording {args.recording!r}; there are {', '.join(names)}")
+        raise SettingsError(f"{args.input}: no rigged recording {args.recording!r}; there are {', '.join(names)}")
     return find_rig(rigged[names.index(args.recording)])
 
 
@@ -68,7 +69,7 @@ def rig_from_input(args: argparse.Namespace, command: str) -> Any:
     if Path(args.input).suffix.lower() == ".blend":
         return _rig_from_blend(args, command)
     if args.recording is not None:
-        raise ValueError("--recording picks a recording inside a .blend input")
+        raise SettingsError("--recording picks a recording inside a .blend input")
     rec = read_input(args)
     spec = spec_from_args(args, rec)
     from ..blender.scene import build_scene, new_scene
@@ -120,7 +121,7 @@ def format_result(result: dict[str, Any]) -> list[str]:
 
 def _check_out(path: str | None, suffix: str) -> None:
     if path is not None and Path(path).suffix.lower() != suffix:
-        raise ValueError(f"{path}: expected a {suffix} file")
+        raise SettingsError(f"{path}: expected a {suffix} file")
 
 
 def _evaluate(args: argparse.Namespace) -> int:

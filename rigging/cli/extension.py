@@ -31,6 +31,8 @@ import tomllib
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from ...ema_bvh.errors import EmaError
+
 __all__ = ["BUNDLED_WHEELS", "PLATFORMS", "ExtensionBuildError", "blender_ext_script", "build_extension",
            "default_wheel_dir", "fetch_wheels", "host_platform"]
 
@@ -75,7 +77,7 @@ _BLENDER_EXT = Path("scripts", "addons_core", "bl_pkg", "cli", "blender_ext.py")
 _PYTHON_TAGS = ("cp311", "py3", "py311", "py2.py3")
 
 
-class ExtensionBuildError(RuntimeError):
+class ExtensionBuildError(EmaError, RuntimeError):
     """The extension could not be built or did not validate; the message says why."""
 
 

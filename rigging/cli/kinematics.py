@@ -16,6 +16,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ...ema_bvh.errors import SettingsError
+from .args import failure_message
+
 __all__ = ["add_kinematics", "add_landmarks", "load_palate", "parse_window"]
 
 
@@ -49,7 +52,7 @@ def load_palate(path: str, coil: str | None = None) -> Any:
 
     p = Path(path)
     if not p.is_file():
-        raise ValueError(f"{path}: no such palate file")
+        raise SettingsError(f"{path}: no such palate file")
     suffix = p.suffix.lower()
     if suffix == ".csv":
         from ..mesh.palate import load_contour
@@ -71,13 +74,13 @@ def _inputs(args: argparse.Namespace) -> list[tuple[Path, Path]]:
 
     found = sorted(expand_inputs(args.inputs), key=lambda pair: str(pair[0]))
     if not found:
-        raise ValueError("no input files found")
+        raise SettingsError("no input files found")
     return found
 
 
 def _check_suffix(path: str | None, suffixes: tuple[str, ...], flag: str) -> None:
     if path is not None and Path(path).suffix.lower() not in [x.lower() for x in suffixes]:
-        raise ValueError(f"{flag} {path}: expected a {' or '.join(suffixes)} file")
+        raise SettingsError(f"{flag} {path}: expected a {' or '.join(suffixes)} file")
 
 
 def _read(path: Path, args: argparse.Namespace) -> Any:
@@ -100,19 +103,19 @@ def _each(found: list[tuple[Path, Path]], work) -> tuple[list[tuple[Path, Path, 
     for src, rel in tqdm(found, unit="file", disable=len(found) <= 1, file=sys.stderr):
         try:
             done.append((src, rel, work(src, rel)))
-        except (ValueError, KeyError, OSError) as exc:
+        except Exception as exc:
             if len(found) == 1:
                 raise
             failed += 1
-            _error(exc if str(src) in str(exc) else f"{src}: {exc}")
+            _error(failure_message(exc, src))
     return done, failed
 
 
-def _error(message: Any) -> None:
-    """One error line, written around an active progress bar."""
+def _error(message: str) -> None:
+    """One error line (:func:`.args.failure_message`), written around an active progress bar."""
     from tqdm import tqdm
 
-    tqdm.write("ema-rig: error: " + " | ".join(str(message).splitlines()), file=sys.stderr)
+    tqdm.write(str(message), file=sys.stderr)
 
 
 def _parser(subparsers: argparse._SubParsersAction, name: str, help: str, description: str
@@ -138,9 +141,9 @@ def _kinematics(args: argparse.Namespace) -> int:
     _check_suffix(args.csv, (".csv",), "--csv")
     found = _inputs(args)
     if (args.csv is None) == (args.out_dir is None):
-        raise ValueError("give --csv OUT.csv (one recording) or --out-dir DIR (one CSV per recording)")
+        raise SettingsError("give --csv OUT.csv (one recording) or --out-dir DIR (one CSV per recording)")
     if args.csv is not None and len(found) != 1:
-        raise ValueError(f"--csv names one table but there are {len(found)} recordings: use --out-dir")
+        raise SettingsError(f"--csv names one table but there are {len(found)} recordings: use --out-dir")
     palate = load_palate(args.palate, args.palate_coil) if args.palate else None
     def work(src: Path, rel: Path) -> str:
         out = Path(args.csv) if args.csv else Path(args.out_dir) / rel.with_suffix(".csv")
@@ -179,7 +182,7 @@ def _label_file(src: Path, args: argparse.Namespace, n_inputs: int) -> Path:
         return Path(args.labels)
     found = find_companion(src, LABEL_SUFFIXES)
     if found is None:
-        raise ValueError(f"{src}: no label file (.lab/.TextGrid) found beside it")
+        raise SettingsError(f"{src}: no label file (.lab/.TextGrid) found beside it")
     return found
 
 
@@ -230,14 +233,14 @@ def _landmarks(args: argparse.Namespace) -> int:
     if args.textgrid is not None and n == 1:
         _check_suffix(args.textgrid, (".TextGrid",), "--textgrid")
     if args.window is None and args.labels is None and n == 1:
-        raise ValueError("give --window START,END or --labels FILE (with several recordings, labels are "
+        raise SettingsError("give --window START,END or --labels FILE (with several recordings, labels are "
                          "found beside each)")
     if args.labels is not None and n > 1:
-        raise ValueError("--labels names one file: with several recordings the labels are found beside each")
+        raise SettingsError("--labels names one file: with several recordings the labels are found beside each")
     if args.labels is not None and not Path(args.labels).is_file():
-        raise ValueError(f"{args.labels}: no such label file")
+        raise SettingsError(f"{args.labels}: no such label file")
     if args.plot and n > 1:
-        raise ValueError("--plot draws one token of one recording")
+        raise SettingsError("--plot draws one token of one recording")
     palate = load_palate(args.palate, args.palate_coil) if args.palate else None
 
     done, failed = _each(found, lambda src, rel: _measure(src, args, palate, n))
@@ -246,10 +249,10 @@ def _landmarks(args: argparse.Namespace) -> int:
     if args.plot:
         tokens = [(f, g) for *_, (_, results) in done for f, gs in results for g in gs]
         if not tokens:
-            raise ValueError("no token to plot")
+            raise SettingsError("no token to plot")
         k = args.plot_token - 1
         if not 0 <= k < len(tokens):
-            raise ValueError(f"--plot-token {args.plot_token}: there are {len(tokens)} tokens")
+            raise SettingsError(f"--plot-token {args.plot_token}: there are {len(tokens)} tokens")
         plot_args = tokens[k]
     # all measured: now write
     if args.csv:

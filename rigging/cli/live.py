@@ -13,6 +13,8 @@ import argparse
 import sys
 import threading
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = ["add_record", "add_stream", "add_wave_bridge"]
 
 
@@ -110,7 +112,7 @@ def _wave_bridge(args: argparse.Namespace) -> int:
     try:
         port_no = int(port) if port else DEFAULT_PORT
     except ValueError:
-        raise ValueError(f"{args.server}: expected HOST or HOST:PORT") from None
+        raise SettingsError(f"{args.server}: expected HOST or HOST:PORT") from None
     coils = [c.strip() for c in args.coils.split(",")] if args.coils else None
     print(f"forwarding NDI Wave {host}:{port_no} at {args.frequency:g} Hz to LSL stream {args.name!r}; Ctrl+C stops",
           file=sys.stderr)

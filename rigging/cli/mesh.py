@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = ["add_mesh"]
 
 
@@ -39,9 +41,9 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     try:
         vals = tuple(float(v) for v in text.replace(";", ",").split(","))
     except ValueError:
-        raise ValueError(f"{what} must be {n} comma-separated numbers, got {text!r}") from None
+        raise SettingsError(f"{what} must be {n} comma-separated numbers, got {text!r}") from None
     if len(vals) != n:
-        raise ValueError(f"{what} must be {n} comma-separated numbers, got {text!r}")
+        raise SettingsError(f"{what} must be {n} comma-separated numbers, got {text!r}")
     return vals
 
 

@@ -26,7 +26,8 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
-from .args import LAYOUTS, NO_BPY, add_spec_flags, missing_module, spec_from_args
+from ...ema_bvh.errors import EmaError, SettingsError
+from .args import LAYOUTS, NO_BPY, add_spec_flags, failure_message, missing_module, spec_from_args
 
 __all__ = ["add_render", "child_command", "output_paths", "parse_resolution", "parse_shard", "quiet_stdout",
            "select_shard"]
@@ -67,23 +68,23 @@ def output_paths(args: argparse.Namespace) -> list[tuple[Path, Path]]:
 
     found = sorted(expand_inputs(args.inputs), key=lambda pair: str(pair[0]))
     if not found:
-        raise ValueError("no input files found")
+        raise SettingsError("no input files found")
     if args.output is not None:
         if len(found) != 1:
-            raise ValueError(f"-o names one video but there are {len(found)} inputs: use --out-dir")
+            raise SettingsError(f"-o names one video but there are {len(found)} inputs: use --out-dir")
         pairs = [(found[0][0], Path(args.output))]
     else:
         pairs = [(src, Path(args.out_dir) / rel.with_suffix(".mp4")) for src, rel in found]
     seen: dict[Path, Path] = {}
     for src, out in pairs:
         if out.suffix.lower() != ".mp4":
-            raise ValueError(f"{out}: the output must be an .mp4 file")
+            raise SettingsError(f"{out}: the output must be an .mp4 file")
         key = out.resolve()
         if key in seen:
-            raise ValueError(f"{seen[key]} and {src} would both be rendered to {out}")
+            raise SettingsError(f"{seen[key]} and {src} would both be rendered to {out}")
         seen[key] = src
     if len(pairs) > 1 and (args.audio or args.labels):
-        raise ValueError("--audio/--labels name one file: with several inputs they are found next to each input")
+        raise SettingsError("--audio/--labels name one file: with several inputs they are found next to each input")
     return pairs
 
 
@@ -168,7 +169,7 @@ def _render_here(args: argparse.Namespace, src: Path, out: Path) -> str:
     from ...ema_bvh.readers import read_recording
 
     if not _have_bpy():
-        raise RuntimeError("ema-rig render " + NO_BPY.format(command="render") + ", or pass --blender PATH")
+        raise EmaError("ema-rig render " + NO_BPY.format(command="render") + ", or pass --blender PATH")
     layout = None if args.layout in (None, "auto") else args.layout
     rec = read_recording(src, layout=layout, units=args.units)
     rec.meta.setdefault("path", str(src))
@@ -215,7 +216,7 @@ def _one_line(src: Path, message: str) -> str:
 
 def _render(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.jobs < 1:
-        raise ValueError(f"--jobs must be at least 1, got {args.jobs}")
+        raise SettingsError(f"--jobs must be at least 1, got {args.jobs}")
     pairs = output_paths(args)
     if args.shard:
         pairs = select_shard(pairs, *args.shard)
@@ -227,15 +228,15 @@ def _render(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         try:
             line = _render_here(args, src, out)
-        except (ValueError, OSError, RuntimeError) as exc:
-            print(_ERROR + _one_line(src, str(exc)), file=sys.stderr)
+        except Exception as exc:
+            print(failure_message(exc, src), file=sys.stderr)
             return 1
         if not args.quiet:
             print(line)
         return 0
     blender = _blender_binary(args)
     if blender is None and not _have_bpy() and todo:
-        raise RuntimeError("ema-rig render " + NO_BPY.format(command="render") + ", or pass --blender PATH")
+        raise EmaError("ema-rig render " + NO_BPY.format(command="render") + ", or pass --blender PATH")
     from tqdm import tqdm
 
     for _, out in todo:

@@ -23,6 +23,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = ["AXES_PRESETS", "UNIT_SCALE_MM", "axes_matrix", "detect_units", "transform_mesh", "unit_scale"]
 
 AXES_PRESETS: dict[str, np.ndarray] = {
@@ -42,12 +44,12 @@ def axes_matrix(axes: str | Sequence[Sequence[float]] | np.ndarray | None) -> np
         try:
             return AXES_PRESETS[axes.strip().lower()].copy()
         except KeyError:
-            raise ValueError(f"unknown axes preset {axes!r}; known: {sorted(AXES_PRESETS)}") from None
+            raise SettingsError(f"unknown axes preset {axes!r}; known: {sorted(AXES_PRESETS)}") from None
     m = np.asarray(axes, dtype=float)
     if m.shape != (3, 3) or not np.all(np.isfinite(m)):
-        raise ValueError(f"axes must be a preset name or a 3x3 matrix, got shape {m.shape}")
+        raise SettingsError(f"axes must be a preset name or a 3x3 matrix, got shape {m.shape}")
     if abs(np.linalg.det(m)) < 1e-9:
-        raise ValueError("axes matrix is singular")
+        raise SettingsError("axes matrix is singular")
     return m
 
 
@@ -70,10 +72,10 @@ def unit_scale(units: str | float | None, vertices: np.ndarray) -> float:
         try:
             return UNIT_SCALE_MM[units.strip().lower()]
         except KeyError:
-            raise ValueError(f"unknown units {units!r}; use one of {sorted(UNIT_SCALE_MM)} or mm per unit") from None
+            raise SettingsError(f"unknown units {units!r}; use one of {sorted(UNIT_SCALE_MM)} or mm per unit") from None
     scale = float(units)
     if not np.isfinite(scale) or scale <= 0:
-        raise ValueError(f"units must be positive (mm per file unit), got {units!r}")
+        raise SettingsError(f"units must be positive (mm per file unit), got {units!r}")
     return scale
 
 

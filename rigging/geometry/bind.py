@@ -6,6 +6,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from ...ema_bvh.recording import Recording
 from .roles import MIN_TONGUE_COILS, tongue_roles
 
@@ -15,7 +16,7 @@ __all__ = ["bind_positions", "choose_bind_frame"]
 def _bind_columns(rec: Recording, roles: Mapping[str, str]) -> list[int]:
     tongue = tongue_roles(roles)
     if len(tongue) < MIN_TONGUE_COILS:
-        raise ValueError(f"at least {MIN_TONGUE_COILS} tongue roles are needed to choose a bind frame; "
+        raise SettingsError(f"at least {MIN_TONGUE_COILS} tongue roles are needed to choose a bind frame; "
                          f"roles given: {sorted(roles)}")
     names = [roles[r] for r in tongue] + ([roles["jaw"]] if "jaw" in roles else [])
     return [rec.index(n) for n in names]
@@ -31,7 +32,7 @@ def choose_bind_frame(rec: Recording, roles: Mapping[str, str]) -> int:
     cols = _bind_columns(rec, roles)
     ok = rec.valid[:, cols].all(axis=1)
     if not ok.any():
-        raise ValueError(f"no frame where all of {[rec.coils[c] for c in cols]} are valid: cannot bind the rig")
+        raise SettingsError(f"no frame where all of {[rec.coils[c] for c in cols]} are valid: cannot bind the rig")
     frames = np.flatnonzero(ok)
     pos = rec.positions[frames][:, cols]  # (K, C, 3)
     median = np.median(pos, axis=0)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = [
     "arc_length_weights",
     "armature_deform",
@@ -25,7 +27,7 @@ def _bones(heads: np.ndarray, tails: np.ndarray) -> tuple[np.ndarray, np.ndarray
     h = np.asarray(heads, dtype=np.float64).reshape(-1, 3)
     t = np.asarray(tails, dtype=np.float64).reshape(-1, 3)
     if h.shape != t.shape:
-        raise ValueError(f"heads and tails must have the same shape, got {h.shape} and {t.shape}")
+        raise SettingsError(f"heads and tails must have the same shape, got {h.shape} and {t.shape}")
     return h, t
 
 
@@ -94,7 +96,7 @@ def envelope_radii_from_mesh(vertices: np.ndarray, heads: np.ndarray, tails: np.
     p = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
     h, t = _bones(heads, tails)
     if len(p) == 0 or len(h) == 0:
-        raise ValueError("need at least one vertex and one bone")
+        raise SettingsError("need at least one vertex and one bone")
     d2, frac = segment_distance(p, h, t)
     d = np.sqrt(d2)
     nearest = np.argmin(d, axis=1)
@@ -136,7 +138,7 @@ def arc_length_weights(vertices: np.ndarray, joints: np.ndarray, *, sigma_bones:
     h, t = j[:-1], j[1:]
     length = np.linalg.norm(t - h, axis=1)
     if len(length) == 0 or np.any(length <= 0):
-        raise ValueError("joints must form bones of positive length")
+        raise SettingsError("joints must form bones of positive length")
     unit = (t - h) / length[:, None]
     a = np.clip(np.einsum("vbk,bk->vb", p[:, None, :] - h[None], unit), 0.0, length)
     closest = h[None] + a[..., None] * unit[None]

@@ -25,6 +25,8 @@ import dataclasses
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = ["DEFAULT_HINGE_OFFSET_MM", "HingeFit", "default_hinge", "fit_circle_yz", "fit_hinge", "jaw_angle",
            "rotate_about_hinge"]
 
@@ -94,22 +96,22 @@ def fit_circle_yz(points_yz: np.ndarray, iterations: int = 50) -> tuple[np.ndarr
     """
     p = np.asarray(points_yz, dtype=float)
     if len(p) < 3:
-        raise ValueError("a circle fit needs at least 3 points")
+        raise SettingsError("a circle fit needs at least 3 points")
     origin = p.mean(axis=0)
     q = p - origin
     scale = float(np.sqrt((q * q).sum(axis=1).mean()))
     if scale < 1e-9:
-        raise ValueError("all points coincide")
+        raise SettingsError("all points coincide")
     q = q / scale
     a = np.column_stack([q, np.ones(len(q))])
     b = (q * q).sum(axis=1)
     sol, _, rank, sv = np.linalg.lstsq(a, b, rcond=None)
     if rank < 3 or sv[-1] < 1e-9 * sv[0]:
-        raise ValueError("points are collinear: no circle")
+        raise SettingsError("points are collinear: no circle")
     centre = sol[:2] / 2.0
     r2 = sol[2] + centre @ centre
     if not np.isfinite(r2) or r2 <= 0:
-        raise ValueError("algebraic circle fit failed")
+        raise SettingsError("algebraic circle fit failed")
     radius = float(np.sqrt(r2))
     for _ in range(int(iterations)):
         diff = q - centre
@@ -152,7 +154,7 @@ def fit_hinge(jaw_positions: np.ndarray, valid: np.ndarray | None = None, *,
     """
     p = np.asarray(jaw_positions, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"jaw_positions must have shape (F, 3), got {p.shape}")
+        raise SettingsError(f"jaw_positions must have shape (F, 3), got {p.shape}")
     ok = np.isfinite(p).all(axis=1)
     if valid is not None:
         ok &= np.asarray(valid, dtype=bool)
@@ -185,7 +187,7 @@ def fit_hinge(jaw_positions: np.ndarray, valid: np.ndarray | None = None, *,
         elif len(pts):
             ref = pts[int(np.argmax(pts[:, 2]))]
         else:
-            raise ValueError("no valid jaw samples and no reference position: cannot place a hinge")
+            raise SettingsError("no valid jaw samples and no reference position: cannot place a hinge")
         centre = default_hinge(ref)
         centre[0] = x_mean if len(pts) else centre[0]
         dist = np.linalg.norm(pts[:, 1:] - centre[1:], axis=1) if len(pts) else np.zeros(1)

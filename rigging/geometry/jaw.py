@@ -27,6 +27,7 @@ import dataclasses
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from .hinge import jaw_angle, rotate_about_hinge
 
 __all__ = ["JawMotion", "jaw_motion"]
@@ -75,7 +76,7 @@ def jaw_motion(positions_mm: np.ndarray, valid: np.ndarray, hinge_mm: np.ndarray
                mode: str = "full") -> JawMotion:
     """Opening angle and translation per sample of the jaw coil ``positions_mm (F, 3)`` (see the module)."""
     if mode not in ("full", "hinge"):
-        raise ValueError(f"mode must be 'full' or 'hinge', got {mode!r}")
+        raise SettingsError(f"mode must be 'full' or 'hinge', got {mode!r}")
     p = np.asarray(positions_mm, dtype=float)
     ok = np.asarray(valid, dtype=bool) & np.isfinite(p).all(axis=1)
     c = np.asarray(hinge_mm, dtype=float).reshape(3)

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from ...ema_bvh.recording import Recording
 from .roles import coil_medians
 
@@ -42,7 +43,7 @@ def scene_frames(times_s: np.ndarray, fps: float, fps_base: float = 1.0, frame_s
     if t.size == 0:
         return t.copy()
     if not (fps > 0 and fps_base > 0):
-        raise ValueError(f"scene frame rate must be positive, got fps={fps}, fps_base={fps_base}")
+        raise SettingsError(f"scene frame rate must be positive, got fps={fps}, fps_base={fps_base}")
     return frame_start + (t - t[0]) * (fps / fps_base)
 
 

@@ -24,6 +24,8 @@ import dataclasses
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = ["TonguePlacement", "fit_tongue_placement", "place_tongue_mesh", "upper_profile"]
 
 
@@ -125,12 +127,12 @@ def fit_tongue_placement(vertices: np.ndarray, midline_points: np.ndarray, faces
     v = np.asarray(vertices, dtype=float)
     q = np.asarray(midline_points, dtype=float)
     if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4:
-        raise ValueError(f"vertices must have shape (V >= 4, 3), got {v.shape}")
+        raise SettingsError(f"vertices must have shape (V >= 4, 3), got {v.shape}")
     if q.ndim != 2 or q.shape[1] != 3 or len(q) < 2 or not np.all(np.isfinite(q)):
-        raise ValueError(f"midline_points must be finite with shape (N >= 2, 3), got {q.shape}")
+        raise SettingsError(f"midline_points must be finite with shape (N >= 2, 3), got {q.shape}")
     glue = list(range(max(0, len(q) - 3), len(q))) if glue is None else sorted(int(g) for g in glue)
     if scale not in ("y", "uniform", "none"):
-        raise ValueError(f"scale must be 'none', 'y' or 'uniform', got {scale!r}")
+        raise SettingsError(f"scale must be 'none', 'y' or 'uniform', got {scale!r}")
     centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
     local = v - centre
     y_lo, y_hi = float(local[:, 1].min()), float(local[:, 1].max())
@@ -138,7 +140,7 @@ def fit_tongue_placement(vertices: np.ndarray, midline_points: np.ndarray, faces
     prof = upper_profile(local, faces, ys, 0.0)
     good = np.isfinite(prof)
     if good.sum() < 2:
-        raise ValueError("the mesh has no upper surface over its midsagittal plane (x = centre)")
+        raise SettingsError("the mesh has no upper surface over its midsagittal plane (x = centre)")
     ys, prof = ys[good], prof[good]
     # the glued coils, tip first, and their distances from the tip along the coil path
     coils = q[glue][::-1]

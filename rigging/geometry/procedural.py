@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from .sweep import rings_to_mesh, superellipse_ring, tube, uv_sphere
 from .tongue_curve import eval_nurbs, interpolation_matrix, resample_polyline
 
@@ -53,7 +54,7 @@ def _pencil_centre(mid: np.ndarray, depth: float) -> np.ndarray:
         if np.all(step > 0) or np.all(step < 0):
             return centre
         centre[2] -= depth
-    raise ValueError("tongue midline folds back on itself; cannot build a procedural tongue around it")
+    raise SettingsError("tongue midline folds back on itself; cannot build a procedural tongue around it")
 
 
 def procedural_tongue(midline_points: np.ndarray, width_mm: float = 45.0, thickness_mm: float = 30.0,
@@ -72,9 +73,9 @@ def procedural_tongue(midline_points: np.ndarray, width_mm: float = 45.0, thickn
     """
     q = np.asarray(midline_points, dtype=float)
     if q.ndim != 2 or q.shape[1] != 3 or len(q) < 2:
-        raise ValueError(f"midline_points must have shape (N >= 2, 3), got {q.shape}")
+        raise SettingsError(f"midline_points must have shape (N >= 2, 3), got {q.shape}")
     if width_mm <= 0 or thickness_mm <= 0:
-        raise ValueError("width_mm and thickness_mm must be positive")
+        raise SettingsError("width_mm and thickness_mm must be positive")
     coarse = _smooth_path(q, 200)
     length = float(np.linalg.norm(np.diff(coarse, axis=0), axis=1).sum())
     perimeter = np.pi * (0.5 * width_mm + 0.5 * thickness_mm)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...ema_bvh.errors import EmaFormatError
+from ...ema_bvh.errors import EmaFormatError, SettingsError
 from ...ema_bvh.recording import Recording
 
 __all__ = [
@@ -169,7 +169,7 @@ def role_key(key: str, source: str) -> str:
         return k
     if k in _KEY_ALIASES:
         return _KEY_ALIASES[k]
-    raise ValueError(f"{source}: unknown role {key.strip()!r}; roles are {', '.join(ROLES)} "
+    raise SettingsError(f"{source}: unknown role {key.strip()!r}; roles are {', '.join(ROLES)} "
                      f"(or T1/T2/T3/T4…, tip/blade/dorsum, tt/tb/td, li, ul, ll, ui)")
 
 
@@ -183,15 +183,15 @@ def parse_roles(text: str) -> dict[str, str]:
         if not item:
             continue
         if "=" not in item:
-            raise ValueError(f"role map item {item!r} is not of the form role=coil "
+            raise SettingsError(f"role map item {item!r} is not of the form role=coil "
                              f"(or use a preset: {', '.join(ROLE_PRESETS)})")
         key, coil = item.split("=", 1)
         role = role_key(key, "role map")
         if not coil.strip():
-            raise ValueError(f"role map: no coil given for {key.strip()!r}")
+            raise SettingsError(f"role map: no coil given for {key.strip()!r}")
         roles[role] = coil.strip()
     if not roles:
-        raise ValueError("empty role map")
+        raise SettingsError("empty role map")
     return roles
 
 
@@ -262,9 +262,9 @@ def check_roles(roles: Mapping[str, str], coils: Sequence[str]) -> dict[str, str
     out: dict[str, str] = {}
     for role, coil in roles.items():
         if role not in ROLES:
-            raise ValueError(f"unknown role {role!r}; roles are {', '.join(ROLES)}")
+            raise SettingsError(f"unknown role {role!r}; roles are {', '.join(ROLES)}")
         if coil not in names:
-            raise ValueError(f"role {role} names coil {coil!r}, which is not in the recording; "
+            raise SettingsError(f"role {role} names coil {coil!r}, which is not in the recording; "
                              f"coils are {', '.join(names)}")
         out[role] = coil
     present = tongue_roles(out)
@@ -272,5 +272,5 @@ def check_roles(roles: Mapping[str, str], coils: Sequence[str]) -> dict[str, str
         raise _missing_tongue_error(out, names)
     tongue = [out[r] for r in present]
     if len(set(tongue)) != len(tongue):
-        raise ValueError(f"the tongue roles need different coils, got {tongue}")
+        raise SettingsError(f"the tongue roles need different coils, got {tongue}")
     return out

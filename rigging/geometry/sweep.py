@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = [
     "rings_to_mesh",
     "signed_volume",
@@ -30,7 +32,7 @@ def rings_to_mesh(rings: np.ndarray, start_pole: np.ndarray, end_pole: np.ndarra
     rings = np.asarray(rings, dtype=np.float64)
     n_rings, k = rings.shape[:2]
     if n_rings < 1 or k < 3:
-        raise ValueError(f"need at least 1 ring of 3 points, got {rings.shape}")
+        raise SettingsError(f"need at least 1 ring of 3 points, got {rings.shape}")
     verts = np.vstack([np.reshape(start_pole, (1, 3)), rings.reshape(-1, 3), np.reshape(end_pole, (1, 3))])
     j = np.arange(k)
     jn = (j + 1) % k

@@ -44,6 +44,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = [
     "blender_sample_count",
     "chain_along_curve",
@@ -73,9 +75,9 @@ TIP, BLADE, DORSUM, JAW = "tongue_tip", "tongue_blade", "tongue_dorsum", "jaw"
 # ----------------------------------------------------------------------------- NURBS basics
 def _order(n_points: int, order: int) -> int:
     if n_points < 2:
-        raise ValueError(f"a NURBS curve needs at least 2 control points, got {n_points}")
+        raise SettingsError(f"a NURBS curve needs at least 2 control points, got {n_points}")
     if order < 2:
-        raise ValueError(f"NURBS order must be >= 2, got {order}")
+        raise SettingsError(f"NURBS order must be >= 2, got {order}")
     return min(int(order), int(n_points))  # Blender clamps order_u to the point count
 
 
@@ -127,14 +129,14 @@ def eval_nurbs(points: np.ndarray, order: int = 4, n_samples: int | None = None,
     """
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] not in (3, 4):
-        raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
+        raise SettingsError(f"points must have shape (N, 3), got {pts.shape}")
     pts = pts[:, :3]
     k = _order(len(pts), order)
     if resolution_u is not None:
         n_samples = blender_sample_count(len(pts), k, resolution_u)
     n_samples = 200 if n_samples is None else int(n_samples)
     if n_samples < 2:
-        raise ValueError(f"n_samples must be >= 2, got {n_samples}")
+        raise SettingsError(f"n_samples must be >= 2, got {n_samples}")
     u = np.linspace(0.0, float(len(pts) - k + 1), n_samples)
     return nurbs_basis(len(pts), k, u) @ pts
 
@@ -161,7 +163,7 @@ def interpolation_matrix(n_points: int, order: int = 4) -> np.ndarray:
 def _unit(v: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     if np.any(n < 1e-9):
-        raise ValueError("degenerate direction: two tongue coils coincide")
+        raise SettingsError("degenerate direction: two tongue coils coincide")
     return v / n
 
 
@@ -196,27 +198,27 @@ def midline_through(coils: np.ndarray, *, n_root: int = 2, root_length_mm: float
     """
     c = np.asarray(coils, dtype=float)
     if c.ndim != 2 or c.shape[1] != 3 or len(c) < 2:
-        raise ValueError(f"need at least 2 tongue coils as (N, 3), got shape {c.shape}")
+        raise SettingsError(f"need at least 2 tongue coils as (N, 3), got shape {c.shape}")
     if not np.all(np.isfinite(c)):
-        raise ValueError("tongue coil positions must be finite")
+        raise SettingsError("tongue coil positions must be finite")
     steps = np.linalg.norm(np.diff(c, axis=0), axis=1)
     gaps = [*steps, float(np.linalg.norm(c[-1] - c[0]))]
     if min(gaps) < 1.0:
-        raise ValueError(f"tongue coils coincide (less than 1 mm apart: {min(gaps):.2f} mm)")
+        raise SettingsError(f"tongue coils coincide (less than 1 mm apart: {min(gaps):.2f} mm)")
     span = float(steps.sum())
     t1, t3 = c[0], c[-1]
     t2 = c[-2]
     if root_length_mm is None:
         root_length_mm = float(np.clip(0.9 * span, 20.0, 45.0))
     if n_root < 0:
-        raise ValueError(f"n_root must be >= 0, got {n_root}")
+        raise SettingsError(f"n_root must be >= 0, got {n_root}")
     chord = _unit(t3 - t1)
     start = _unit(t3 - t2)
     # Rotation axis: the tongue's lateral direction, canonical x made perpendicular to the chord (robust
     # when the coils are collinear); rotating the chord by +90° about it points up (x × y = z).
     lateral = np.array([1.0, 0.0, 0.0]) - chord * chord[0]
     if np.linalg.norm(lateral) < 1e-6:
-        raise ValueError("tongue coils run along the lateral axis; cannot orient the midline")
+        raise SettingsError("tongue coils run along the lateral axis; cannot orient the midline")
     lateral = _unit(lateral)
     # target direction: chord turned down by ROOT_END_ANGLE_DEG (about the lateral axis)
     target = _rotate_about(chord, lateral, -np.radians(ROOT_END_ANGLE_DEG))
@@ -257,7 +259,7 @@ def tongue_control_points(tip: np.ndarray, blade: np.ndarray, dorsum: np.ndarray
     hooks: dict[int, str] = {n_root: DORSUM, n_root + 1: BLADE, n_root + 2: TIP}
     if jaw is not None:
         if not np.all(np.isfinite(np.asarray(jaw, dtype=float))):
-            raise ValueError("jaw position must be finite")
+            raise SettingsError("jaw position must be finite")
         hooks.update({i: JAW for i in range(n_root)})
     return points, dict(sorted(hooks.items()))
 
@@ -273,7 +275,7 @@ def hook_weights(hooks: Mapping[int, str], root_dorsum_share: float = 0.5) -> di
     """
     share = float(root_dorsum_share)
     if not 0.0 <= share <= 1.0:
-        raise ValueError(f"root_dorsum_share must be in 0..1, got {root_dorsum_share}")
+        raise SettingsError(f"root_dorsum_share must be in 0..1, got {root_dorsum_share}")
     out: dict[int, dict[str, float]] = {}
     for i, role in sorted(hooks.items()):
         out[i] = {JAW: 1.0 - share, DORSUM: share} if role == JAW else {role: 1.0}
@@ -358,7 +360,7 @@ def segment_bone_counts(through_points: np.ndarray, n_bones: int) -> np.ndarray:
     """Bones per segment ``(N − 1,)`` in proportion to its chord length, each ≥ 1, summing to ``n_bones``."""
     seg = np.linalg.norm(np.diff(np.asarray(through_points, dtype=float), axis=0), axis=1)
     if int(n_bones) < len(seg):
-        raise ValueError(f"need at least one bone per segment: {len(seg)} segments, {n_bones} bones")
+        raise SettingsError(f"need at least one bone per segment: {len(seg)} segments, {n_bones} bones")
     share = (int(n_bones) - len(seg)) * seg / seg.sum()
     counts = 1 + np.floor(share).astype(int)
     rest = int(n_bones) - int(counts.sum())
@@ -397,7 +399,7 @@ def resample_polyline(samples: np.ndarray, fractions: np.ndarray) -> np.ndarray:
     pts = np.asarray(samples, dtype=float)
     s = polyline_length(pts)
     if s[-1] <= 0:
-        raise ValueError("curve has zero length")
+        raise SettingsError("curve has zero length")
     target = np.clip(np.asarray(fractions, dtype=float), 0.0, 1.0) * s[-1]
     return np.column_stack([np.interp(target, s, pts[:, k]) for k in range(3)])
 
@@ -409,8 +411,8 @@ def chain_along_curve(curve_samples: np.ndarray, n_bones: int) -> np.ndarray:
     at the same arc-length fraction of the curve in every frame.
     """
     if int(n_bones) < 1:
-        raise ValueError(f"n_bones must be >= 1, got {n_bones}")
+        raise SettingsError(f"n_bones must be >= 1, got {n_bones}")
     pts = np.asarray(curve_samples, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
-        raise ValueError(f"curve_samples must have shape (M >= 2, 3), got {pts.shape}")
+        raise SettingsError(f"curve_samples must have shape (M >= 2, 3), got {pts.shape}")
     return resample_polyline(pts, np.linspace(0.0, 1.0, int(n_bones) + 1))

@@ -34,6 +34,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = ["MeshDistance", "Nearest", "PenetrationTracker", "closest_points_on_triangles", "face_components", "feature_of", "penetration_summary"]
 
 #: ``nearest(part_index, points (N, 3)) -> (closest (N, 3), triangle (N,) or -1)``: an outside nearest search.
@@ -231,13 +233,13 @@ class MeshDistance:
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or not len(f):
-            raise ValueError(f"need vertices (V, 3) and faces (T >= 1, 3), got {v.shape} and {f.shape}")
+            raise SettingsError(f"need vertices (V, 3) and faces (T >= 1, 3), got {v.shape} and {f.shape}")
         if f.min() < 0 or f.max() >= len(v):
-            raise ValueError("face indices out of range")
+            raise SettingsError("face indices out of range")
         if not np.all(np.isfinite(v)):
-            raise ValueError("vertices must be finite")
+            raise SettingsError("vertices must be finite")
         if not resolution_mm > 0 or not max_distance_mm > 0:
-            raise ValueError("resolution_mm and max_distance_mm must be positive")
+            raise SettingsError("resolution_mm and max_distance_mm must be positive")
         self.resolution = float(resolution_mm)
         self.max_distance = float(max_distance_mm)
         label = face_components(len(v), f)

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from .pointsets import apply_matrix, as_geometry, densify_polyline, rotation_matrix, sample_surface, umeyama
 
 #: Distances above this count as outliers when comparing start poses (mm).
@@ -305,20 +306,20 @@ def register_mesh(source: Any, target: Any, *, scale: bool = False,
     and translation in y, z only (x offset from the start).
     """
     if not 0.0 <= trim < 0.9:
-        raise ValueError(f"trim must be in [0, 0.9), got {trim!r}")
+        raise SettingsError(f"trim must be in [0, 0.9), got {trim!r}")
     src_pts, src_faces = as_geometry(source, "source")
     tgt_pts, tgt_faces = as_geometry(target, "target")
     lm = None
     if landmarks is not None:
         ls, lt = (np.asarray(a, dtype=float).reshape(-1, 3) for a in landmarks)
         if len(ls) != len(lt) or len(ls) == 0:
-            raise ValueError("landmarks must be two equal-length lists of 3-D points (source, target)")
+            raise SettingsError("landmarks must be two equal-length lists of 3-D points (source, target)")
         lm = (ls, lt)
     start = None if isinstance(init, str) else np.asarray(init, dtype=float)
     if isinstance(init, str) and init not in ("auto", "identity"):
-        raise ValueError(f"init must be 'auto', 'identity' or a 4x4 matrix, got {init!r}")
+        raise SettingsError(f"init must be 'auto', 'identity' or a 4x4 matrix, got {init!r}")
     if start is not None and start.shape != (4, 4):
-        raise ValueError(f"init matrix must be 4x4, got {start.shape}")
+        raise SettingsError(f"init matrix must be 4x4, got {start.shape}")
     if tgt_faces is None and src_faces is not None:  # points → surface, then invert
         inv = register_mesh(target, source, scale=scale, trim=trim, max_iter=max_iter,
                             landmarks=None if lm is None else (lm[1], lm[0]),
@@ -336,7 +337,7 @@ def register_mesh(source: Any, target: Any, *, scale: bool = False,
     if len(src) > 20000:
         src = src[rng.choice(len(src), 20000, replace=False)]
     if not 0.0 <= landmark_weight < 1.0:
-        raise ValueError(f"landmark_weight must be in [0, 1), got {landmark_weight!r}")
+        raise SettingsError(f"landmark_weight must be in [0, 1), got {landmark_weight!r}")
     anchors = None if lm is None or landmark_weight == 0 else (lm[0], lm[1], float(landmark_weight))
     if start is None and init == "identity":
         start = np.eye(4)

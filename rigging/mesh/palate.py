@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ...ema_bvh.atomic import atomic_write
-from ...ema_bvh.errors import EmaFormatError
+from ...ema_bvh.errors import EmaFormatError, SettingsError
 from ...ema_bvh.recording import Recording
 from ..geometry.roles import ALL_TONGUE_ROLES, coil_medians, default_roles
 
@@ -88,10 +88,10 @@ def _tongue_coils(rec: Recording, coils: Sequence[str] | Mapping[str, str] | Non
         return [roles[r] for r in ALL_TONGUE_ROLES if r in roles]
     names = [coils[r] for r in ALL_TONGUE_ROLES if r in coils] if isinstance(coils, Mapping) else list(coils)
     if not names:
-        raise ValueError("no tongue coils given")
+        raise SettingsError("no tongue coils given")
     for c in names:
         if c not in rec.coils:
-            raise ValueError(f"coil {c!r} is not in the recording; coils are {', '.join(rec.coils)}")
+            raise SettingsError(f"coil {c!r} is not in the recording; coils are {', '.join(rec.coils)}")
     return names
 
 
@@ -117,21 +117,21 @@ def palate_contour(rec: Recording, coils: Sequence[str] | Mapping[str, str] | No
     one point per ``bin_mm`` for a trace).  Raises ValueError with too few samples.
     """
     if plane != "midsagittal":
-        raise ValueError(f"plane must be 'midsagittal', got {plane!r}")
+        raise SettingsError(f"plane must be 'midsagittal', got {plane!r}")
     if trace is None:
         pts = _samples(rec, _tongue_coils(rec, coils))
     elif isinstance(trace, Recording):
         pts = _samples(trace, trace.coils)
     else:
         if trace not in rec.coils:
-            raise ValueError(f"trace coil {trace!r} is not in the recording; coils are {', '.join(rec.coils)}")
+            raise SettingsError(f"trace coil {trace!r} is not in the recording; coils are {', '.join(rec.coils)}")
         pts = _samples(rec, [trace])
     if len(pts) < 3:
-        raise ValueError(f"need at least 3 valid samples for a palate contour, got {len(pts)}")
+        raise SettingsError(f"need at least 3 valid samples for a palate contour, got {len(pts)}")
     x = float(np.median(pts[:, 0])) if x_mm is None else float(x_mm)
     yz = upper_hull(pts[:, 1:]) if trace is None else upper_envelope(pts[:, 1:], bin_mm)
     if len(yz) < 2:
-        raise ValueError("the samples span no distance along y; cannot form a contour")
+        raise SettingsError("the samples span no distance along y; cannot form a contour")
     if n_points is not None:
         yz = resample_polyline(yz, int(n_points))
     return np.column_stack([np.full(len(yz), x), yz])
@@ -142,7 +142,7 @@ def save_contour(path: str | os.PathLike, points: np.ndarray) -> Path:
     p = Path(path)
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
-        raise ValueError(f"contour must be finite (N, 3) points, got shape {pts.shape}")
+        raise SettingsError(f"contour must be finite (N, 3) points, got shape {pts.shape}")
     suffix = p.suffix.lower()
     if suffix == ".csv":
         lines = ["x_mm,y_mm,z_mm", *(f"{a:.6f},{b:.6f},{c:.6f}" for a, b, c in pts)]
@@ -153,7 +153,7 @@ def save_contour(path: str | os.PathLike, points: np.ndarray) -> Path:
                  f"element edge {n_edges}", "property int vertex1", "property int vertex2", "end_header",
                  *(f"{a:.6f} {b:.6f} {c:.6f}" for a, b, c in pts), *(f"{i} {i + 1}" for i in range(n_edges))]
     else:
-        raise ValueError(f"cannot write {p.name}: use .ply or .csv")
+        raise SettingsError(f"cannot write {p.name}: use .ply or .csv")
     with atomic_write(p, "w") as fh:
         fh.write("\n".join(lines) + "\n")
     return p

@@ -6,6 +6,8 @@ from typing import Any
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = ["apply_matrix", "as_geometry", "densify_polyline", "rotation_matrix", "sample_surface", "umeyama"]
 
 
@@ -25,14 +27,14 @@ def as_geometry(obj: Any, what: str = "geometry") -> tuple[np.ndarray, np.ndarra
     else:
         v, f = np.asarray(obj, dtype=float), None
     if v.ndim != 2 or v.shape[1] != 3 or len(v) < 3:
-        raise ValueError(f"{what} must be a mesh or at least 3 points (N, 3), got shape {v.shape}")
+        raise SettingsError(f"{what} must be a mesh or at least 3 points (N, 3), got shape {v.shape}")
     if not np.all(np.isfinite(v)):
         keep = np.all(np.isfinite(v), axis=1)
         if f is not None or keep.sum() < 3:
-            raise ValueError(f"{what} has non-finite coordinates")
+            raise SettingsError(f"{what} has non-finite coordinates")
         v = v[keep]
     if f is not None and (f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or f.min() < 0 or f.max() >= len(v)):
-        raise ValueError(f"{what} faces must be (T, 3) indices into its {len(v)} vertices")
+        raise SettingsError(f"{what} faces must be (T, 3) indices into its {len(v)} vertices")
     return v, f
 
 

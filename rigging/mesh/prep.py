@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from ...ema_bvh.atomic import atomic_write
+from ...ema_bvh.errors import SettingsError
 from ..geometry.axes import UNIT_SCALE_MM, axes_matrix, transform_mesh
 from .collision import face_components
 from .io import load_mesh
@@ -57,19 +58,19 @@ def _mesh_arrays(source: MeshInput, units: str | float | None,
         try:
             v, f = (np.asarray(a) for a in source)
         except (TypeError, ValueError):
-            raise ValueError("mesh must be a path, a trimesh.Trimesh or a (vertices, faces) pair") from None
+            raise SettingsError("mesh must be a path, a trimesh.Trimesh or a (vertices, faces) pair") from None
     v = v.astype(float)
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-        raise ValueError(f"expected vertices (V, 3) and triangles (T, 3), got {v.shape} and {f.shape}")
+        raise SettingsError(f"expected vertices (V, 3) and triangles (T, 3), got {v.shape} and {f.shape}")
     if not np.all(np.isfinite(v)):
-        raise ValueError("mesh has non-finite vertex coordinates")
+        raise SettingsError("mesh has non-finite vertex coordinates")
     if f.min() < 0 or f.max() >= len(v):
-        raise ValueError(f"face indices out of range 0..{len(v) - 1}")
+        raise SettingsError(f"face indices out of range 0..{len(v) - 1}")
     if units is None:
         scale = 1.0
     elif isinstance(units, str):
         if units.lower() not in UNIT_SCALE_MM:
-            raise ValueError(f"unknown units {units!r}; use one of {sorted(UNIT_SCALE_MM)} or mm per unit")
+            raise SettingsError(f"unknown units {units!r}; use one of {sorted(UNIT_SCALE_MM)} or mm per unit")
         scale = UNIT_SCALE_MM[units.lower()]
     else:
         scale = float(units)
@@ -87,7 +88,7 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, min_part_fraction: float
     mesh.update_faces(mesh.unique_faces())
     mesh.remove_unreferenced_vertices()
     if len(mesh.faces) == 0:
-        raise ValueError("mesh has only degenerate triangles")
+        raise SettingsError("mesh has only degenerate triangles")
     f = np.asarray(mesh.faces, dtype=np.int64)
     labels = face_components(len(mesh.vertices), f)
     area = np.bincount(labels, weights=mesh.area_faces)
@@ -120,7 +121,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_vertices: int, tole
     """
     target = int(target_vertices)
     if target < 4:
-        raise ValueError(f"target_vertices must be at least 4, got {target_vertices!r}")
+        raise SettingsError(f"target_vertices must be at least 4, got {target_vertices!r}")
     ms = _meshset(vertices, faces)
     for _ in range(4):
         m = ms.current_mesh()
@@ -219,15 +220,15 @@ def save_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray, 
     p = Path(path)
     suffix = p.suffix.lower()
     if suffix not in SAVE_SUFFIXES:
-        raise ValueError(f"cannot write {p.name}: use one of {', '.join(SAVE_SUFFIXES)}")
+        raise SettingsError(f"cannot write {p.name}: use one of {', '.join(SAVE_SUFFIXES)}")
     if isinstance(units, str):
         if units.lower() not in UNIT_SCALE_MM:
-            raise ValueError(f"unknown units {units!r}; use one of {sorted(UNIT_SCALE_MM)} or mm per unit")
+            raise SettingsError(f"unknown units {units!r}; use one of {sorted(UNIT_SCALE_MM)} or mm per unit")
         scale = UNIT_SCALE_MM[units.lower()]
     else:
         scale = float(units)
         if not np.isfinite(scale) or scale <= 0:
-            raise ValueError(f"units must be positive (mm per file unit), got {units!r}")
+            raise SettingsError(f"units must be positive (mm per file unit), got {units!r}")
     v, f = transform_mesh(vertices, faces, 1.0 / scale, np.linalg.inv(axes_matrix(axes)))
     data = trimesh.Trimesh(v, f, process=False).export(file_type=suffix[1:])
     with atomic_write(p, "wb") as fh:

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from .icp import Registration, register_mesh
 from .pointsets import apply_matrix, as_geometry, sample_surface
 
@@ -99,13 +100,13 @@ def register_maxilla_to_palate_contour(maxilla: Any, contour: np.ndarray, *, pla
     """
     v, f = as_geometry(maxilla, "maxilla")
     if f is None:
-        raise ValueError("maxilla must be a mesh (trimesh or (vertices, faces))")
+        raise SettingsError("maxilla must be a mesh (trimesh or (vertices, faces))")
     c = np.asarray(contour, dtype=float)
     if c.ndim != 2 or c.shape[1] != 3:
-        raise ValueError(f"contour must be (N, 3) points, got shape {c.shape}")
+        raise SettingsError(f"contour must be (N, 3) points, got shape {c.shape}")
     c = c[np.all(np.isfinite(c), axis=1)]
     if len(c) < 3:
-        raise ValueError("contour needs at least 3 finite points")
+        raise SettingsError("contour needs at least 3 finite points")
     faces = oral_faces(v, f) if oral_side else f
     shift = np.eye(4)  # EMA → contour put on the maxilla's midline plane
     if planar:
@@ -154,7 +155,7 @@ def place_mandible(mandible: Any, jaw_coil: np.ndarray, *, maxilla_matrix: np.nd
     v, _ = as_geometry(mandible, "mandible")
     base = np.eye(4) if maxilla_matrix is None else np.asarray(maxilla_matrix, dtype=float)
     if base.shape != (4, 4):
-        raise ValueError(f"maxilla_matrix must be 4x4, got {base.shape}")
+        raise SettingsError(f"maxilla_matrix must be 4x4, got {base.shape}")
     coil = np.asarray(jaw_coil, dtype=float).reshape(3)
     site = lower_incisor_point(v) if coil_site is None else np.asarray(coil_site, dtype=float).reshape(3)
     delta = coil - apply_matrix(base, site[None])[0]

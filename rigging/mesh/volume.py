@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ...ema_bvh.errors import EmaFormatError
+from ...ema_bvh.errors import EmaFormatError, SettingsError
 
 __all__ = ["RAS_TO_CANONICAL", "Volume", "VolumeMesh", "load_volume", "marching_tetrahedra",
            "mesh_from_volume", "triangle_quality"]
@@ -133,7 +133,7 @@ def _spacing(spacing: Sequence[float], where: Any = "spacing_mm") -> tuple[float
         msg = f"voxel spacing must be three positive numbers in mm, got {spacing!r}"
         if isinstance(where, Path):
             raise EmaFormatError(where, msg)
-        raise ValueError(msg)
+        raise SettingsError(msg)
     return s  # type: ignore[return-value]
 
 
@@ -147,7 +147,7 @@ def marching_tetrahedra(field: np.ndarray, level: float = 0.0,
     """
     f = np.asarray(field, dtype=np.float64)
     if f.ndim != 3 or min(f.shape) < 2:
-        raise ValueError(f"field must be a 3-D array of at least 2x2x2, got shape {f.shape}")
+        raise SettingsError(f"field must be a 3-D array of at least 2x2x2, got shape {f.shape}")
     sp = np.asarray(_spacing(spacing_mm), dtype=np.float64)
     nx, ny, nz = f.shape
     inside = f > level
@@ -260,19 +260,19 @@ def _select(volume: np.ndarray, label: int | None, level: float) -> tuple[np.nda
     """(array to mesh, is_mask): the label's voxels, a 0/1 mask, or a continuous volume."""
     v = np.asarray(volume)
     if v.ndim != 3:
-        raise ValueError(f"volume must be 3-D, got shape {v.shape}")
+        raise SettingsError(f"volume must be 3-D, got shape {v.shape}")
     if label is not None:
         mask = v == label
         if not mask.any():
             found = np.unique(v)[:20]
-            raise ValueError(f"label {label} does not occur in the volume (values: {found.tolist()})")
+            raise SettingsError(f"label {label} does not occur in the volume (values: {found.tolist()})")
         return mask, True
     if v.dtype == bool:
         return v, True
     if np.issubdtype(v.dtype, np.integer):
         values = np.unique(v)
         if len(values) > 2 or not np.all(np.isin(values, (0, 1))):
-            raise ValueError(f"integer volume with values {values[:20].tolist()}: choose a label with label=")
+            raise SettingsError(f"integer volume with values {values[:20].tolist()}: choose a label with label=")
         return v.astype(bool), True
     if np.all((v == 0) | (v == 1)):
         return v.astype(bool), True
@@ -306,7 +306,7 @@ def mesh_from_volume(volume: np.ndarray, spacing_mm: Sequence[float], level: flo
         arr = np.where(np.isfinite(arr), arr, -np.inf)
     occupied = arr if is_mask else arr > level
     if not occupied.any():
-        raise ValueError("the volume has no voxel inside the surface (empty mask or level above every value)")
+        raise SettingsError("the volume has no voxel inside the surface (empty mask or level above every value)")
     # crop to the object (+ 2 voxels) and pad with outside, so the surface is closed and the EDT small
     idx = np.argwhere(occupied)
     lo = np.maximum(idx.min(axis=0) - 2, 0)
@@ -329,7 +329,7 @@ def mesh_from_volume(volume: np.ndarray, spacing_mm: Sequence[float], level: flo
     if affine is not None:
         a = np.asarray(affine, dtype=float)
         if a.shape != (4, 4):
-            raise ValueError(f"affine must be 4x4, got {a.shape}")
+            raise SettingsError(f"affine must be 4x4, got {a.shape}")
         index = verts / np.asarray(spacing)
         verts = index @ a[:3, :3].T + a[:3, 3]
         if np.linalg.det(a[:3, :3]) < 0:
@@ -359,7 +359,7 @@ def _smooth_and_remesh(verts: np.ndarray, faces: np.ndarray, smooth_iterations: 
     if target_edge_mm is not None:
         edge = float(target_edge_mm)
         if not np.isfinite(edge) or edge <= 0:
-            raise ValueError(f"target_edge_mm must be positive, got {target_edge_mm!r}")
+            raise SettingsError(f"target_edge_mm must be positive, got {target_edge_mm!r}")
         # checksurfdist=False: ~5x faster; reprojection onto the smoothed input keeps the shape
         ms.meshing_isotropic_explicit_remeshing(iterations=int(remesh_iterations),
                                                 targetlen=pymeshlab.PureValue(edge), featuredeg=180.0,

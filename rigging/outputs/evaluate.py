@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from ...ema_bvh.atomic import atomic_write
+from ...ema_bvh.errors import MissingPackageError, SettingsError
 from ..geometry.roles import ALL_TONGUE_ROLES
 
 __all__ = ["STD_MIN_MM", "evaluate_leave_out", "evaluate_tracking", "leave_out_neighbours", "leave_out_predictions",
@@ -46,7 +47,7 @@ _ROLE_TITLES = {"tongue_tip": "tongue tip (T1)", "tongue_blade": "tongue blade (
 def _traj(name: str, role: str, a: Any) -> np.ndarray:
     arr = np.asarray(a, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != 3:
-        raise ValueError(f"{name}[{role!r}] must have shape (F, 3), got {arr.shape}")
+        raise SettingsError(f"{name}[{role!r}] must have shape (F, 3), got {arr.shape}")
     return arr
 
 
@@ -101,12 +102,12 @@ def evaluate_tracking(
     items: list[tuple[str, np.ndarray, np.ndarray, int, Any]] = []
     for role, c in coil_traj.items():
         if role not in vertex_traj or role not in vertex_index:
-            raise ValueError(f"role {role!r} has a coil trajectory but no vertex trajectory/index")
+            raise SettingsError(f"role {role!r} has a coil trajectory but no vertex trajectory/index")
         items.append((role, _traj("coil_traj", role, c), _traj("vertex_traj", role, vertex_traj[role]),
                       int(vertex_index[role]), None if valid is None else valid.get(role)))
     if jaw is not None:
         if not 3 <= len(jaw) <= 4:
-            raise ValueError("jaw must be (coil (F, 3), vertex (F, 3), vertex index[, valid (F,)])")
+            raise SettingsError("jaw must be (coil (F, 3), vertex (F, 3), vertex index[, valid (F,)])")
         items = [it for it in items if it[0] != "jaw"]
         items.append(("jaw", _traj("jaw", "coil", jaw[0]), _traj("jaw", "vertex", jaw[1]), int(jaw[2]),
                       jaw[3] if len(jaw) == 4 else None))
@@ -115,10 +116,10 @@ def evaluate_tracking(
     n_frames = 0
     for role, c, v, index, m in items:
         if c.shape != v.shape:
-            raise ValueError(f"{role!r}: coil {c.shape} and vertex {v.shape} trajectories differ in shape")
+            raise SettingsError(f"{role!r}: coil {c.shape} and vertex {v.shape} trajectories differ in shape")
         mask = np.ones(c.shape[0], dtype=bool) if m is None else np.asarray(m, dtype=bool).reshape(-1)
         if mask.shape[0] != c.shape[0]:
-            raise ValueError(f"{role!r}: valid has {mask.shape[0]} frames, trajectories {c.shape[0]}")
+            raise SettingsError(f"{role!r}: valid has {mask.shape[0]} frames, trajectories {c.shape[0]}")
         metrics, counts[role] = _coil_metrics(c, v, mask)
         coils[role] = {"vertex": index, **metrics}
         n_frames = max(n_frames, c.shape[0])
@@ -144,10 +145,10 @@ def leave_out_neighbours(tongue_roles: Sequence[str], role: str) -> tuple[str, s
     """
     order = list(tongue_roles)
     if role not in order:
-        raise ValueError(f"{role!r} is not one of the tongue roles {order}")
+        raise SettingsError(f"{role!r} is not one of the tongue roles {order}")
     others = [r for r in order if r != role]
     if len(others) < 2:
-        raise ValueError(f"leaving {role} out needs two other tongue coils, got {others}")
+        raise SettingsError(f"leaving {role} out needs two other tongue coils, got {others}")
     k = order.index(role)
     if 0 < k < len(order) - 1:
         return order[k - 1], order[k + 1]
@@ -226,12 +227,12 @@ def nearest_vertices(vertices_bind: Any, coil_positions_bind: Mapping[str, Any])
     """Index of the vertex nearest to each coil at the bind frame (both in the same space and unit)."""
     verts = np.asarray(vertices_bind, dtype=np.float64)
     if verts.ndim != 2 or verts.shape[1] != 3 or verts.shape[0] == 0:
-        raise ValueError(f"vertices_bind must have shape (V, 3) with V > 0, got {verts.shape}")
+        raise SettingsError(f"vertices_bind must have shape (V, 3) with V > 0, got {verts.shape}")
     out = {}
     for role, pos in coil_positions_bind.items():
         p = np.asarray(pos, dtype=np.float64).reshape(-1)
         if p.shape != (3,) or not np.isfinite(p).all():
-            raise ValueError(f"bind position of {role!r} must be 3 finite numbers, got {pos!r}")
+            raise SettingsError(f"bind position of {role!r} must be 3 finite numbers, got {pos!r}")
         d2 = ((verts - p) ** 2).sum(axis=1)
         out[role] = int(np.argmin(np.where(np.isfinite(d2), d2, np.inf)))
     return out
@@ -286,19 +287,19 @@ def plot_tracking(
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError as exc:  # not a dependency of the core package (nor bundled with Blender)
-        raise ImportError("plot_tracking needs matplotlib (pip install matplotlib)") from exc
+        raise MissingPackageError("plot_tracking needs matplotlib (pip install matplotlib)") from exc
 
     t = np.asarray(times, dtype=np.float64).reshape(-1)
     rows = _plot_roles(list(roles) if roles is not None else [r for r in coil_traj if r in vertex_traj])
     if not rows:
-        raise ValueError("nothing to plot: no role has both a coil and a vertex trajectory")
+        raise SettingsError("nothing to plot: no role has both a coil and a vertex trajectory")
     fig = Figure(figsize=(10.0, max(3.0, 1.0 + 2.0 * len(rows))), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(len(rows), 3, squeeze=False, sharex=True)
     for i, role in enumerate(rows):
         c, v = _traj("coil_traj", role, coil_traj[role]), _traj("vertex_traj", role, vertex_traj[role])
         if c.shape != v.shape or c.shape[0] != t.shape[0]:
-            raise ValueError(f"{role!r}: times {t.shape}, coil {c.shape} and vertex {v.shape} do not match")
+            raise SettingsError(f"{role!r}: times {t.shape}, coil {c.shape} and vertex {v.shape} do not match")
         mask = np.ones(t.shape[0], bool) if valid is None or role not in valid else \
             np.asarray(valid[role], bool).reshape(-1)
         used = mask & np.isfinite(c).all(axis=1) & np.isfinite(v).all(axis=1)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ...ema_bvh.atomic import atomic_write
+from ...ema_bvh.errors import SettingsError
 
 __all__ = ["add_weights_animation", "read_glb", "write_glb"]
 
@@ -30,20 +31,20 @@ def read_glb(path: str | os.PathLike) -> tuple[dict[str, Any], bytearray]:
     """The JSON document and the BIN chunk of a .glb (ValueError if it is not one)."""
     data = Path(path).read_bytes()
     if len(data) < 20 or data[:4] != _MAGIC:
-        raise ValueError(f"{path}: not a glTF binary (no 'glTF' magic)")
+        raise SettingsError(f"{path}: not a glTF binary (no 'glTF' magic)")
     version, length = struct.unpack_from("<II", data, 4)
     if version != 2 or length != len(data):
-        raise ValueError(f"{path}: glTF binary version {version}, length {length} for {len(data)} bytes")
+        raise SettingsError(f"{path}: glTF binary version {version}, length {length} for {len(data)} bytes")
     json_len, kind = struct.unpack_from("<I4s", data, 12)
     if kind != _JSON or 20 + json_len > len(data):
-        raise ValueError(f"{path}: the first chunk is not a JSON chunk")
+        raise SettingsError(f"{path}: the first chunk is not a JSON chunk")
     doc = json.loads(data[20:20 + json_len].decode("utf-8"))
     blob = bytearray()
     at = 20 + json_len
     if at + 8 <= len(data):
         bin_len, kind = struct.unpack_from("<I4s", data, at)
         if kind != _BIN or at + 8 + bin_len > len(data):
-            raise ValueError(f"{path}: the second chunk is not a BIN chunk")
+            raise SettingsError(f"{path}: the second chunk is not a BIN chunk")
         blob = bytearray(data[at + 8:at + 8 + bin_len])
     return doc, blob
 
@@ -66,7 +67,7 @@ def write_glb(path: str | os.PathLike, doc: dict[str, Any], blob: bytes) -> None
 def _float_accessor(doc: dict[str, Any], blob: bytes, index: int) -> np.ndarray:
     acc = doc["accessors"][index]
     if acc.get("componentType") != _FLOAT or acc.get("type") != "SCALAR" or "sparse" in acc:
-        raise ValueError("key times must be a plain float SCALAR accessor")
+        raise SettingsError("key times must be a plain float SCALAR accessor")
     view = doc["bufferViews"][acc["bufferView"]]
     start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
     return np.frombuffer(bytes(blob), np.float32, acc["count"], start).astype(np.float64)
@@ -84,16 +85,16 @@ def add_weights_animation(path: str | os.PathLike, node_name: str, times_s: np.n
     nodes = doc.get("nodes", [])
     node = next((i for i, n in enumerate(nodes) if n.get("name") == node_name and "mesh" in n), None)
     if node is None:
-        raise ValueError(f"{path}: no mesh node named {node_name!r}")
+        raise SettingsError(f"{path}: no mesh node named {node_name!r}")
     w = np.asarray(weights, dtype=np.float64)
     t = np.asarray(times_s, dtype=np.float64).reshape(-1)
     prim = doc["meshes"][nodes[node]["mesh"]]["primitives"][0]
     if w.ndim != 2 or w.shape != (len(t), len(prim.get("targets", []))):
-        raise ValueError(f"{path}: weights {w.shape} do not match {len(t)} times and "
+        raise SettingsError(f"{path}: weights {w.shape} do not match {len(t)} times and "
                          f"{len(prim.get('targets', []))} morph targets")
     anims = doc.get("animations", [])
     if len(anims) != 1:
-        raise ValueError(f"{path}: expected exactly one animation, found {len(anims)}")
+        raise SettingsError(f"{path}: expected exactly one animation, found {len(anims)}")
     anim = anims[0]
     times = max((s["input"] for s in anim["samplers"]), key=lambda i: doc["accessors"][i]["count"])
     key_t = _float_accessor(doc, blob, times)

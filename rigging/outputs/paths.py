@@ -6,6 +6,8 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = ["check_output_path"]
 
 
@@ -14,9 +16,9 @@ def check_output_path(path: str | os.PathLike, suffixes: Sequence[str], what: st
     ``suffixes`` (lower case, with the dot), and unless it names a file in an existing folder."""
     out = Path(path).expanduser().resolve()
     if out.suffix.lower() not in suffixes:
-        raise ValueError(f"{path}: the output must be {what}")
+        raise SettingsError(f"{path}: the output must be {what}")
     if not out.parent.is_dir():
-        raise ValueError(f"{path}: folder {out.parent} does not exist")
+        raise SettingsError(f"{path}: folder {out.parent} does not exist")
     if out.is_dir():
-        raise ValueError(f"{path}: is a folder")
+        raise SettingsError(f"{path}: is a folder")
     return out

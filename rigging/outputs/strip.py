@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from ...ema_bvh.recording import Recording
 
 __all__ = ["AUDIO_ROWS", "StripImage", "draw_strip", "parse_strip"]
@@ -57,10 +58,10 @@ def parse_strip(text: str | Sequence[str], coils: Sequence[str]) -> list[str]:
     items = [t.strip() for t in (text.split(",") if isinstance(text, str) else text)]
     items = [t for t in items if t]
     if not items:
-        raise ValueError("empty strip: give e.g. waveform,T1.z,jaw")
+        raise SettingsError("empty strip: give e.g. waveform,T1.z,jaw")
     audio = [t for t in items if t in AUDIO_ROWS]
     if len(audio) > 1:
-        raise ValueError(f"strip {','.join(items)}: choose one of waveform or spectrogram")
+        raise SettingsError(f"strip {','.join(items)}: choose one of waveform or spectrogram")
     for t in items:
         if t not in AUDIO_ROWS:
             parse_signal(t, coils)
@@ -114,13 +115,13 @@ def draw_strip(rec: Recording, rows: Sequence[str], path: str | os.PathLike, siz
     t = rec.times
     t0, t1 = t_range if t_range is not None else (float(t[0]), float(t[-1]))
     if not t1 > t0:
-        raise ValueError(f"strip time range {t0}..{t1} is empty")
+        raise SettingsError(f"strip time range {t0}..{t1} is empty")
     audio = [r for r in rows if r in AUDIO_ROWS and wav is not None]
     sig_rows = [r for r in rows if r not in AUDIO_ROWS]
     signals = compute_signals(rec, sig_rows, filter_hz=filter_hz) if sig_rows else []
     n_rows = len(audio) + len(signals) + (1 if len(labels) else 0)
     if n_rows == 0:
-        raise ValueError("nothing to draw: no sound for the audio row, no signals and no labels")
+        raise SettingsError("nothing to draw: no sound for the audio row, no signals and no labels")
     dpi = 100.0
     fig = Figure(figsize=(w / dpi, h / dpi), dpi=dpi, facecolor="white")
     left, right = min(_LEFT_PX, 0.3 * w) / w, 1.0 - min(_RIGHT_PX, 0.05 * w) / w  # narrow strips: narrower margins

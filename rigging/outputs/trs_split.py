@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
+
 __all__ = ["DEGENERATE", "continuous_quaternions", "matrix_to_quaternion", "split_shear"]
 
 #: Relative singular-value gap under which two axes count as equal (their split is then chosen freely).
@@ -86,7 +88,7 @@ def split_shear(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
     a = np.asarray(a, dtype=np.float64)
     lin = a[..., :3, :3]
     if (np.linalg.det(lin) <= 0).any():
-        raise ValueError("a bone pose is mirrored or flat (determinant <= 0): it cannot be split into TRS")
+        raise SettingsError("a bone pose is mirrored or flat (determinant <= 0): it cannot be split into TRS")
     u_all, s_all, vt_all = np.linalg.svd(lin)
     v_all = np.swapaxes(vt_all, -1, -2)
     n_frames, n_bones = lin.shape[:2]

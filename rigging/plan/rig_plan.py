@@ -23,6 +23,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from ...ema_bvh.recording import Recording
 from ..geometry.bind import bind_positions, choose_bind_frame
 from ..geometry.envelope import arc_length_weights, envelope_radii_from_mesh, envelope_weights
@@ -127,10 +128,10 @@ def through_point_hooks(spec: RigSpec, has_jaw: bool, n_root: int = N_ROOT,
 
 def _check_bind(rec: Recording, roles: Mapping[str, str], frame: int) -> None:
     if not 0 <= frame < rec.n_frames:
-        raise ValueError(f"bind_frame {frame} is outside the recording (0..{rec.n_frames - 1})")
+        raise SettingsError(f"bind_frame {frame} is outside the recording (0..{rec.n_frames - 1})")
     bad = [roles[r] for r in tongue_roles(roles) if not rec.valid[frame, rec.index(roles[r])]]
     if bad:
-        raise ValueError(f"bind_frame {frame}: tongue coil(s) {', '.join(bad)} not valid there")
+        raise SettingsError(f"bind_frame {frame}: tongue coil(s) {', '.join(bad)} not valid there")
 
 
 def _hinge(rec: Recording, spec: RigSpec, roles: Mapping[str, str], has_jaw: bool,
@@ -207,7 +208,7 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
     meshes = dict(meshes or {})
     unknown = sorted(set(meshes) - {"tongue", "mandible", "maxilla"})
     if unknown:
-        raise ValueError(f"unknown mesh parts {unknown}; use tongue, mandible, maxilla")
+        raise SettingsError(f"unknown mesh parts {unknown}; use tongue, mandible, maxilla")
     notes: list[str] = []
     roles = check_roles(spec.roles, rec.coils)
     if "jaw" in roles and not rec.valid[:, rec.index(roles["jaw"])].any():
@@ -215,7 +216,7 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
         roles.pop("jaw")
     hooked = [r for r in tongue_roles(roles) if r != spec.leave_out]
     if len(hooked) < MIN_TONGUE_COILS:
-        raise ValueError(f"leaving {spec.leave_out} out leaves {len(hooked)} tongue coil(s); the rig needs "
+        raise SettingsError(f"leaving {spec.leave_out} out leaves {len(hooked)} tongue coil(s); the rig needs "
                          f"{MIN_TONGUE_COILS}")
     bind_roles = {r: roles[r] for r in (*tongue_roles(roles), "jaw") if r in roles}
     if spec.bind_frame is None:
@@ -266,7 +267,7 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
                                             min_distance=spec.envelope_distance_mm)
         weights = envelope_weights(tv, joints[:-1], joints[1:], *envelope)
     if not np.all(weights.sum(axis=1) > 1e-4):  # a vertex without weight would not move
-        raise ValueError("some tongue vertices get no skinning weight")
+        raise SettingsError("some tongue vertices get no skinning weight")
 
     if "mandible" in meshes or spec.mandible_mesh:
         mv, mf = meshes["mandible"] if "mandible" in meshes else _load(spec.mandible_mesh, spec.mandible_units,

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ...ema_bvh.errors import SettingsError
 from ...ema_bvh.recording import Recording
 from ..geometry.axes import axes_matrix
 from ..geometry.roles import (
@@ -50,11 +51,11 @@ def _axes(value: Any) -> Axes:
 def _units(value: Any, field: str) -> Units:
     if value is None or isinstance(value, str):
         if isinstance(value, str) and value.strip().lower() not in ("m", "cm", "mm"):
-            raise ValueError(f"{field}: units must be 'm', 'cm', 'mm', a number (mm per unit) or None")
+            raise SettingsError(f"{field}: units must be 'm', 'cm', 'mm', a number (mm per unit) or None")
         return value
     v = float(value)
     if not np.isfinite(v) or v <= 0:
-        raise ValueError(f"{field}: units must be positive (mm per unit), got {value!r}")
+        raise SettingsError(f"{field}: units must be positive (mm per unit), got {value!r}")
     return v
 
 
@@ -97,7 +98,7 @@ class RigSpec:
         roles = {str(k): str(v) for k, v in dict(self.roles).items()}
         unknown = [r for r in roles if r not in ROLES]
         if unknown:
-            raise ValueError(f"unknown roles {unknown}; roles are {', '.join(ROLES)}")
+            raise SettingsError(f"unknown roles {unknown}; roles are {', '.join(ROLES)}")
         self.roles = roles
         self.references = tuple(str(r) for r in self.references)
         for f in ("tongue_mesh", "maxilla_mesh", "mandible_mesh"):
@@ -107,52 +108,52 @@ class RigSpec:
             setattr(self, f"{part}_axes", _axes(getattr(self, f"{part}_axes")))
         if self.bind_frame is not None:
             if int(self.bind_frame) != self.bind_frame or self.bind_frame < 0:
-                raise ValueError(f"bind_frame must be a frame index >= 0 or None, got {self.bind_frame!r}")
+                raise SettingsError(f"bind_frame must be a frame index >= 0 or None, got {self.bind_frame!r}")
             self.bind_frame = int(self.bind_frame)
         if int(self.chain_bones) != self.chain_bones or not 2 <= self.chain_bones <= 64:
-            raise ValueError(f"chain_bones must be an integer in 2..64, got {self.chain_bones!r}")
+            raise SettingsError(f"chain_bones must be an integer in 2..64, got {self.chain_bones!r}")
         self.chain_bones = int(self.chain_bones)
         if self.hinge_mm is not None:
             h = tuple(float(v) for v in self.hinge_mm)
             if len(h) != 3 or not np.all(np.isfinite(h)):
-                raise ValueError(f"hinge_mm must be three finite numbers or None, got {self.hinge_mm!r}")
+                raise SettingsError(f"hinge_mm must be three finite numbers or None, got {self.hinge_mm!r}")
             self.hinge_mm = h
         for f in ("marker_radius_mm", "envelope_distance_mm"):
             v = float(getattr(self, f))
             if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"{f} must be positive, got {getattr(self, f)!r}")
+                raise SettingsError(f"{f} must be positive, got {getattr(self, f)!r}")
             setattr(self, f, v)
         if self.root_length_mm is not None:
             v = float(self.root_length_mm)
             if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"root_length_mm must be positive or None, got {self.root_length_mm!r}")
+                raise SettingsError(f"root_length_mm must be positive or None, got {self.root_length_mm!r}")
             self.root_length_mm = v
         share = float(self.root_dorsum_share)
         if not 0.0 <= share <= 1.0:
-            raise ValueError(f"root_dorsum_share must be in 0..1, got {self.root_dorsum_share!r}")
+            raise SettingsError(f"root_dorsum_share must be in 0..1, got {self.root_dorsum_share!r}")
         self.root_dorsum_share = share
         if self.tongue_curve not in ("segments", "single"):
-            raise ValueError(f"tongue_curve must be 'segments' or 'single', got {self.tongue_curve!r}")
+            raise SettingsError(f"tongue_curve must be 'segments' or 'single', got {self.tongue_curve!r}")
         if self.skin_weights not in ("arc", "envelope"):
-            raise ValueError(f"skin_weights must be 'arc' or 'envelope', got {self.skin_weights!r}")
+            raise SettingsError(f"skin_weights must be 'arc' or 'envelope', got {self.skin_weights!r}")
         self.root_follows_jaw = bool(self.root_follows_jaw)
         self.volume_preserve = bool(self.volume_preserve)
         self.markers = bool(self.markers)
         self.collision = bool(self.collision)
         for f in ("maxilla_frame", "mandible_frame"):
             if getattr(self, f) not in ("tongue", "recording"):
-                raise ValueError(f"{f} must be 'tongue' or 'recording', got {getattr(self, f)!r}")
+                raise SettingsError(f"{f} must be 'tongue' or 'recording', got {getattr(self, f)!r}")
         if self.jaw not in ("full", "hinge"):
-            raise ValueError(f"jaw must be 'full' (rotation + translation) or 'hinge', got {self.jaw!r}")
+            raise SettingsError(f"jaw must be 'full' (rotation + translation) or 'hinge', got {self.jaw!r}")
         self.head_correct = bool(self.head_correct)
         if self.leave_out in ("", None):
             self.leave_out = None
         else:
             self.leave_out = role_key(str(self.leave_out), "leave_out")
             if self.leave_out not in ALL_TONGUE_ROLES:
-                raise ValueError(f"leave_out must be a tongue role ({', '.join(ALL_TONGUE_ROLES)}), got {self.leave_out!r}")
+                raise SettingsError(f"leave_out must be a tongue role ({', '.join(ALL_TONGUE_ROLES)}), got {self.leave_out!r}")
             if self.leave_out not in self.roles:
-                raise ValueError(f"leave_out {self.leave_out!r} has no coil in the role map")
+                raise SettingsError(f"leave_out {self.leave_out!r} has no coil in the role map")
         self.name = str(self.name) or "EMA rig"
 
     @classmethod
@@ -186,10 +187,10 @@ class RigSpec:
     def from_dict(cls, data: Mapping[str, Any]) -> RigSpec:
         """Inverse of :meth:`to_dict`; unknown keys (from a newer version) are ignored."""
         if "roles" not in data:
-            raise ValueError("rig spec has no 'roles'")
+            raise SettingsError("rig spec has no 'roles'")
         version = data.get("version", SPEC_VERSION)
         if not isinstance(version, int) or version > SPEC_VERSION:
-            raise ValueError(f"rig spec version {version!r} is newer than this program ({SPEC_VERSION})")
+            raise SettingsError(f"rig spec version {version!r} is newer than this program ({SPEC_VERSION})")
         fields = {f.name for f in dataclasses.fields(cls)}
         kwargs = {k: v for k, v in data.items() if k in fields}
         for key in ("references", "hinge_mm"):
