@@ -86,7 +86,7 @@ def _utterance(tmp: Path, name: str, seconds: float, seed: int, wav: bool) -> Pa
 
 
 def end_to_end(tmp: Path) -> list[tuple[str, float]]:
-    from ema_rig.rigging.blender.render import render_recording
+    from ema_rig.rigging.blender.render_scene import render_recording
     from ema_rig.rigging.cli.render import quiet_stdout
 
     src = _utterance(tmp, "utt3s", 3.0, 0, wav=True)

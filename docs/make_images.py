@@ -26,7 +26,8 @@ def main() -> None:
     from ema_rig.ema_bvh.labels import Label
     from ema_rig.ema_bvh.synth import synthetic_audio, synthetic_speaker, write_wav
     from ema_rig.rigging.blender.export_page import export_page
-    from ema_rig.rigging.blender.render import add_audio, add_data_strip, render_still, set_fps, setup_render
+    from ema_rig.rigging.blender.render import render_still, set_fps, setup_render
+    from ema_rig.rigging.blender.render_tracks import add_audio, add_data_strip
     from ema_rig.rigging.blender.scene import build_scene, new_scene
     from ema_rig.rigging.cli.render import quiet_stdout
     from ema_rig.rigging.plan.spec import RigSpec

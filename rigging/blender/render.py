@@ -30,19 +30,29 @@ import numpy as np
 from mathutils import Matrix, Vector
 
 from ...ema_bvh.errors import EmaError, SettingsError
-from ...ema_bvh.recording import Recording
-from ..geometry.head_frame import correct_for_rig
 from ..outputs.paths import check_output_path
-from ..plan.spec import RigSpec
 from .anim import evaluated_vertices
-from .coils import add_recording, recording_info
-from .rig import Rig, build_rig
+from .coils import recording_info
+from .rig import Rig
 from .rig_read import recording_collection_of, rig_recording
-from .scene import add_sound_strip, all_strips, editor_strips, new_scene, set_media_type
+from .scene import all_strips, editor_strips, set_media_type
 
-__all__ = ["AA_MODES", "COLORS", "FRAMINGS", "ROLE_COLORS", "VIEWS", "RenderResult", "RenderSetup", "add_audio",
-           "add_captions", "add_data_strip", "add_label_markers", "check_video_path", "companion_wav", "render_recording",
-           "render_still", "render_video", "scene_points", "set_fps", "setup_render"]
+__all__ = [
+    "AA_MODES",
+    "COLORS",
+    "FRAMINGS",
+    "ROLE_COLORS",
+    "VIEWS",
+    "RenderResult",
+    "RenderSetup",
+    "check_video_path",
+    "companion_wav",
+    "render_still",
+    "render_video",
+    "scene_points",
+    "set_fps",
+    "setup_render",
+]
 
 VIEWS = ("sagittal", "oblique", "both")
 FRAMINGS = ("all", "rig")
@@ -98,7 +108,6 @@ def set_fps(scene: bpy.types.Scene, fps: float) -> None:
         raise SettingsError(f"fps must be positive, got {fps!r}")
     whole = max(1, math.ceil(fps - 1e-9))
     scene.render.fps, scene.render.fps_base = whole, whole / fps
-
 
 
 def scene_points(scene: bpy.types.Scene, rig: Rig, samples: int = 16, frame: str = "all") -> np.ndarray:
@@ -242,7 +251,7 @@ def setup_render(scene: bpy.types.Scene, rig: Rig, *, view: str = "sagittal",
     ``resolution`` is per view ("both" is twice as wide).  ``frame``: "all" coils
     and meshes in view, or "rig" (head reference coils may fall outside).  ``fps`` must equal the
     scene's (the keys were placed at that rate: build at the render rate, as
-    :func:`render_recording` does).  ``composite`` (default: only for "both")
+    :func:`.render_scene.render_recording` does).  ``composite`` (default: only for "both")
     renders through a separate output scene, which captions need.  ``cue``: "← front" and
     "↑ up" in the corner of the sagittal view (alone, not beside the oblique one).
     """
@@ -290,110 +299,6 @@ def setup_render(scene: bpy.types.Scene, rig: Rig, *, view: str = "sagittal",
             strip.transform.offset_x = (k - (len(cams) - 1) / 2) * w
     return RenderSetup(out, scene, rig, coll, cams, view, (out.render.resolution_x, h),
                        float(info.get("time_start_s", 0.0)))
-
-
-def add_audio(setup: RenderSetup, wav_path: str | os.PathLike, audio_start_s: float = 0.0) -> Any:
-    """The sound strip on the output scene, its first sample at EMA time ``audio_start_s``, sample-exact.
-
-    5.0 keeps strip starts on whole frames, so the strip starts on the frame at
-    or before that time and ``sound_offset`` (a delay, s) adds the fraction.
-    """
-    strip = add_sound_strip(setup.scene, wav_path, recording=setup.recording, audio_start_s=audio_start_s)
-    frame = setup.frame_of(audio_start_s)
-    whole = math.floor(frame + 1e-9)
-    strip.frame_start = whole
-    r = setup.scene.render
-    strip.sound_offset = max(0.0, (frame - whole) * r.fps_base / r.fps)
-    return strip
-
-
-def add_label_markers(setup: RenderSetup, labels: Sequence[Any], audio_start_s: float = 0.0) -> int:
-    """Timeline markers at label starts (labels on the audio clock; audio sample 0 at EMA ``audio_start_s``)."""
-    scenes = {setup.scene, setup.source}
-    for lab in labels:
-        frame = round(setup.frame_of(lab.start_s + audio_start_s))
-        for sc in scenes:
-            sc.timeline_markers.new(lab.text, frame=frame)
-    return len(labels)
-
-
-def add_captions(setup: RenderSetup, labels: Sequence[Any], audio_start_s: float = 0.0,
-                 size: float = 0.07) -> list[Any]:
-    """A sequencer TEXT strip per label at the bottom of the frame (needs a composite output scene)."""
-    if setup.scene == setup.source:
-        raise SettingsError("captions need a composite output scene: setup_render(..., composite=True)")
-    editor = setup.scene.sequence_editor
-    first, last = setup.scene.frame_start, setup.scene.frame_end
-    strips = []
-    for k, lab in enumerate(labels):
-        a = max(first, round(setup.frame_of(lab.start_s + audio_start_s)))
-        b = min(last + 1, round(setup.frame_of(lab.end_s + audio_start_s)))
-        if b <= a or not lab.text.strip():
-            continue
-        span = {"length": b - a} if bpy.app.version >= (5, 0, 0) else {"frame_end": b}  # 5.0: length
-        strip = editor_strips(editor).new_effect(f"EMA caption {k}", "TEXT", channel=8 + k % 2, frame_start=a, **span)
-        strip.text, strip.font_size = lab.text, max(8.0, size * setup.size[1])
-        strip.location = (0.5, 0.04)
-        setattr(strip, "anchor_y" if hasattr(strip, "anchor_y") else "align_y", "BOTTOM")  # align_y before 4.4
-        strip.use_box, strip.box_color = True, (0.0, 0.0, 0.0, 0.5)
-        strips.append(strip)
-    return strips
-
-
-def add_data_strip(setup: RenderSetup, rec: Recording, rows: Sequence[str], *, wav: str | os.PathLike | None = None,
-                   audio_start_s: float = 0.0, labels: Sequence[Any] = (), height: int | None = None,
-                   folder: str | os.PathLike | None = None) -> Any:
-    """Put the data strip (:func:`..outputs.strip.draw_strip`) under the 3-D view, with a cursor at the frame's time.
-
-    Needs a composite output scene (``setup_render(..., composite=True)``): the view's
-    scene strips move up, the output grows by ``height`` px (default 0.6 × the view's
-    height), the strip is drawn once as an image strip, and a 2-px colour strip per frame at
-    that frame's time is the cursor, so a frame costs no more than compositing three strips.  ``folder``: where the PNG goes (default:
-    Blender's temporary folder); it must stay there until the video is written.
-    Returns the :class:`..outputs.strip.StripImage`.
-    """
-    from ..outputs.strip import draw_strip
-
-    sc = setup.scene
-    if sc == setup.source:
-        raise SettingsError("the data strip needs a composite output scene: setup_render(..., composite=True)")
-    w_out, h_view = sc.render.resolution_x, setup.size[1]
-    sh = int(height if height is not None else round(0.3 * h_view) * 2)
-    if sh < 16 or sh % 2:
-        raise SettingsError(f"strip height {sh}: must be even and at least 16 px (H.264)")
-    r = sc.render
-    rate = r.fps / r.fps_base
-    n = sc.frame_end - sc.frame_start + 1
-    t0 = setup.t0_s
-    t1 = t0 + max(n - 1, 1) / rate
-    folder = Path(folder) if folder is not None else Path(bpy.app.tempdir or os.environ.get("TMPDIR", "/tmp"))
-    png = folder / f"ema_strip_{os.getpid()}_{id(setup):x}.png"
-    image = draw_strip(rec, rows, png, (w_out, sh), wav=wav, audio_start_s=audio_start_s, labels=labels,
-                       t_range=(t0, t1))
-    r.resolution_y = h_view + sh
-    editor = sc.sequence_editor
-    for strip in list(editor_strips(editor)):
-        if strip.type == "SCENE":
-            strip.transform.offset_y = sh / 2
-        elif strip.type == "TEXT":  # captions stay at the bottom of the 3-D view
-            strip.location = (strip.location[0], (sh + strip.location[1] * h_view) / (h_view + sh))
-    strips = editor_strips(editor)
-    img = strips.new_image("EMA data strip", str(png), channel=20, frame_start=sc.frame_start,
-                           fit_method="ORIGINAL")
-    img.frame_final_duration = n
-    img.transform.offset_y = -h_view / 2
-    # the cursor: a 2-px colour strip per frame, each where its frame's time is (keyed strip
-    # transforms are not evaluated when the sequencer renders in 5.0, so no animation is used)
-    one = {"length": 1} if bpy.app.version >= (5, 0, 0) else {}
-    for k in range(n):
-        frame = sc.frame_start + k
-        span = one or {"frame_end": frame + 1}
-        cursor = strips.new_effect(f"EMA strip cursor {k}", "COLOR", channel=21, frame_start=frame, **span)
-        cursor.color = (0.85, 0.05, 0.05)
-        tf = cursor.transform
-        tf.scale_x, tf.scale_y = 2.0 / w_out, sh / (h_view + sh)
-        tf.offset_x, tf.offset_y = image.x_of(t0 + k / rate) - w_out / 2, -h_view / 2
-    return image
 
 
 def check_video_path(path: str | os.PathLike) -> Path:
@@ -483,73 +388,3 @@ def companion_wav(path: str | os.PathLike, *, required: bool = False) -> Path | 
     if not (bpy.app.build_options.audaspace or required):
         return None
     return find_companion(path, (".wav",))
-
-
-def render_recording(source: str | os.PathLike | Recording, out_path: str | os.PathLike,
-                     spec: RigSpec | None = None, *, audio: str | os.PathLike | bool | None = None,
-                     audio_offset_s: float = 0.0, labels: str | os.PathLike | Sequence[Any] | bool | None = None,
-                     caption: bool = False, view: str = "sagittal", fps: float = 25.0,
-                     resolution: Sequence[int] = (640, 360), render_aa: str = "FXAA", frame: str = "all",
-                     meshes: Mapping[str, Any] | None = None, layout: str | None = None, units: str | None = None,
-                     name: str | None = None, progress: Callable[[int, int], None] | None = None,
-                     scene: bpy.types.Scene | None = None, strip: str | Sequence[str] | None = None,
-                     strip_height: int | None = None) -> RenderResult:
-    """Read (or take) a recording, rig it in a new empty file and render it to ``out_path`` (MP4).
-
-    ``audio``/``labels``: a file; None looks next to a recording file
-    (:func:`~ema_rig.ema_bvh.labels.find_companion`); False: none.  Labels may
-    also be a list of Label.  Audio sample 0 (and label time 0) sits at EMA
-    time ``audio_offset_s``.  Replaces the file open in Blender, unless ``scene``
-    (an empty scene to build in) is given: then the rest of the file is left alone.
-    ``strip``: rows of a data strip under the view (``"waveform,T1.z,jaw"``, see
-    :func:`..outputs.strip.parse_strip`), ``strip_height`` px high (default 0.6 × the view's height).
-    """
-    from ...ema_bvh.audio import wav_info
-    from ...ema_bvh.labels import LABEL_SUFFIXES, find_companion, read_labels
-
-    out = check_video_path(out_path)
-    path = None if isinstance(source, Recording) else Path(source)
-    if path is None:
-        rec = source
-    else:
-        from ...ema_bvh.readers import read_recording
-
-        rec = read_recording(path, layout=layout, units=units)
-        rec.meta.setdefault("path", str(path))
-    stem = name or (path.stem if path is not None else str(rec.meta.get("name") or "recording"))
-    if audio is None or audio is True:
-        audio = companion_wav(path, required=audio is True) if path is not None else None
-    if labels is None or labels is True:
-        labels = find_companion(path, LABEL_SUFFIXES) if path is not None else None
-    wav = Path(audio) if audio not in (None, False) else None
-    stereo = wav_info(wav).channels > 1 if wav is not None else False
-    labs = list(read_labels(labels) if isinstance(labels, str | os.PathLike) else (labels or []))
-    spec = spec or RigSpec.from_recording(rec, name=f"EMA {stem}")
-    rec, hc = correct_for_rig(rec, spec.roles, spec.references, enabled=spec.head_correct)  # as build_rig does
-    rows = None
-    if strip:
-        from ..outputs.strip import parse_strip
-
-        rows = parse_strip(strip, rec.coils)  # before any work: a bad signal name fails now
-    scene = scene if scene is not None else new_scene()
-    set_fps(scene, fps)
-    coll = add_recording(rec, scene=scene, name=stem)
-    rig = build_rig(coll, spec, scene=scene, meshes=meshes, recording=rec)
-    setup = setup_render(scene, rig, view=view, resolution=resolution, render_aa=render_aa, frame=frame,
-                         composite=True if caption or rows else None)
-    if wav is not None:
-        add_audio(setup, wav, audio_offset_s)
-    if labs:
-        add_label_markers(setup, labs, audio_offset_s)
-        if caption:
-            add_captions(setup, labs, audio_offset_s)
-    image = None
-    try:
-        if rows:
-            image = add_data_strip(setup, rec, rows, wav=wav, audio_start_s=audio_offset_s, labels=labs,
-                                   height=strip_height)
-        return dataclasses.replace(render_video(setup, out, stereo=stereo, progress=progress),
-                                   head_correction=hc.message)
-    finally:
-        if image is not None:
-            image.path.unlink(missing_ok=True)

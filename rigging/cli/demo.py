@@ -96,7 +96,8 @@ DEMO_STRIP = ("waveform", "T1.z", "jaw")
 
 
 def _render(demo: Demo) -> None:
-    from ..blender.render import add_audio, add_data_strip, render_video, setup_render
+    from ..blender.render import render_video, setup_render
+    from ..blender.render_tracks import add_audio, add_data_strip
     from .render import quiet_stdout
 
     # small and FXAA keep the demo short on a CPU (about 0.2 s per frame on 2 cores); the scene's own fps

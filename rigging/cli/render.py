@@ -179,7 +179,7 @@ def _render_here(args: argparse.Namespace, src: Path, out: Path) -> str:
     try:
         from tqdm import tqdm
 
-        from ..blender.render import render_recording
+        from ..blender.render_scene import render_recording
     except ImportError as exc:
         raise missing_module(exc, "render") from None
     with tqdm(total=0, unit="frame", desc=src.name, disable=True if args.quiet else None) as bar:

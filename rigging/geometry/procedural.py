@@ -10,8 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 from ...ema_bvh.errors import SettingsError
+from .nurbs import eval_nurbs, interpolation_matrix
 from .sweep import rings_to_mesh, superellipse_ring, tube, uv_sphere
-from .tongue_curve import eval_nurbs, interpolation_matrix, resample_polyline
+from .tongue_curve import resample_polyline
 
 __all__ = ["procedural_mandible", "procedural_maxilla", "procedural_tongue", "uv_sphere"]
 

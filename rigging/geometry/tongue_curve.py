@@ -1,4 +1,4 @@
-"""The tongue midline: Blender-compatible NURBS evaluation, interpolating control points, bone joints.
+"""The tongue midline: control points through the coils, their hooks, segments and bone joints (curves: :mod:`.nurbs`).
 
 Pure numpy, millimetres, canonical axes (x = subject's left, y = back, z = up).
 
@@ -45,21 +45,16 @@ from collections.abc import Mapping
 import numpy as np
 
 from ...ema_bvh.errors import SettingsError
+from .nurbs import clamped_order, eval_nurbs, greville_parameters, interpolation_matrix, nurbs_basis
 
 __all__ = [
-    "blender_sample_count",
     "chain_along_curve",
-    "eval_nurbs",
-    "greville_parameters",
     "hook_weights",
     "hooked_control_points",
-    "interpolation_matrix",
     "midline_points",
     "midline_through",
     "midline_tangents",
     "move_segments",
-    "nurbs_basis",
-    "nurbs_knots",
     "point_displacement",
     "polyline_length",
     "resample_polyline",
@@ -72,91 +67,7 @@ __all__ = [
 TIP, BLADE, DORSUM, JAW = "tongue_tip", "tongue_blade", "tongue_dorsum", "jaw"
 
 
-# ----------------------------------------------------------------------------- NURBS basics
-def _order(n_points: int, order: int) -> int:
-    if n_points < 2:
-        raise SettingsError(f"a NURBS curve needs at least 2 control points, got {n_points}")
-    if order < 2:
-        raise SettingsError(f"NURBS order must be >= 2, got {order}")
-    return min(int(order), int(n_points))  # Blender clamps order_u to the point count
 
-
-def nurbs_knots(n_points: int, order: int = 4) -> np.ndarray:
-    """Uniform clamped knot vector of Blender's NURBS with ``use_endpoint_u=True``.
-
-    ``order`` zeros, then 1 … n−order, then ``order`` copies of n−order+1 (length n+order).
-    """
-    k = _order(n_points, order)
-    spans = n_points - k + 1
-    return np.concatenate([np.zeros(k), np.arange(1, spans, dtype=float), np.full(k, float(spans))])
-
-
-def nurbs_basis(n_points: int, order: int, u: np.ndarray) -> np.ndarray:
-    """B-spline basis ``(len(u), n_points)`` at parameters ``u`` in ``[0, n−order+1]`` (Cox–de Boor)."""
-    k = _order(n_points, order)
-    t = nurbs_knots(n_points, k)
-    u = np.clip(np.asarray(u, dtype=float), t[0], t[-1])
-    # degree 0: the half-open span t_i <= u < t_{i+1}; the curve end belongs to the last real span
-    span = np.clip(np.searchsorted(t, u, side="right") - 1, k - 1, n_points - 1)
-    n_basis = len(t) - 1
-    basis = np.zeros((len(u), n_basis))
-    basis[np.arange(len(u)), span] = 1.0
-    for d in range(1, k):
-        nxt = np.zeros((len(u), n_basis - d))
-        for i in range(n_basis - d):
-            left_den, right_den = t[i + d] - t[i], t[i + d + 1] - t[i + 1]
-            if left_den > 0:
-                nxt[:, i] += (u - t[i]) / left_den * basis[:, i]
-            if right_den > 0:
-                nxt[:, i] += (t[i + d + 1] - u) / right_den * basis[:, i + 1]
-        basis = nxt
-    return basis
-
-
-def blender_sample_count(n_points: int, order: int = 4, resolution_u: int = 12) -> int:
-    """Vertices of Blender's tessellated open NURBS curve: ``resolution × (n − order + 1) + 1``."""
-    k = _order(n_points, order)
-    return int(resolution_u) * (n_points - k + 1) + 1
-
-
-def eval_nurbs(points: np.ndarray, order: int = 4, n_samples: int | None = None,
-               resolution_u: int | None = None) -> np.ndarray:
-    """Points ``(n_samples, 3)`` of the clamped uniform NURBS (weights 1) over ``points (N, 3)``.
-
-    Samples are evenly spaced in the curve parameter from start to end inclusive,
-    as Blender tessellates; give ``resolution_u`` to get exactly Blender's samples
-    (``blender_sample_count`` of them), otherwise ``n_samples`` (default 200).
-    """
-    pts = np.asarray(points, dtype=float)
-    if pts.ndim != 2 or pts.shape[1] not in (3, 4):
-        raise SettingsError(f"points must have shape (N, 3), got {pts.shape}")
-    pts = pts[:, :3]
-    k = _order(len(pts), order)
-    if resolution_u is not None:
-        n_samples = blender_sample_count(len(pts), k, resolution_u)
-    n_samples = 200 if n_samples is None else int(n_samples)
-    if n_samples < 2:
-        raise SettingsError(f"n_samples must be >= 2, got {n_samples}")
-    u = np.linspace(0.0, float(len(pts) - k + 1), n_samples)
-    return nurbs_basis(len(pts), k, u) @ pts
-
-
-def greville_parameters(n_points: int, order: int = 4) -> np.ndarray:
-    """Greville abscissae (knot averages): where control point i has most influence."""
-    k = _order(n_points, order)
-    t = nurbs_knots(n_points, k)
-    return np.array([t[i + 1 : i + k].mean() for i in range(n_points)])
-
-
-def interpolation_matrix(n_points: int, order: int = 4) -> np.ndarray:
-    """``M (N, N)`` such that the NURBS over ``M @ Q`` passes through ``Q`` at the Greville parameters.
-
-    Rows sum to 1 (affine), so the map commutes with translations.  The first and
-    last rows are unit vectors (the clamped ends interpolate their control points).
-    """
-    k = _order(n_points, order)
-    collocation = nurbs_basis(n_points, k, greville_parameters(n_points, k))
-    return np.linalg.inv(collocation)
 
 
 # ----------------------------------------------------------------------------- tongue midline
@@ -331,7 +242,7 @@ def hooked_control_points(control_points: np.ndarray, through_points: np.ndarray
 def midline_tangents(through_points: np.ndarray, order: int = 4) -> np.ndarray:
     """Unit tangents ``(N, 3)`` (root → tip) of the interpolating midline curve at its through points."""
     q = np.asarray(through_points, dtype=float)
-    k = _order(len(q), order)
+    k = clamped_order(len(q), order)
     p = interpolation_matrix(len(q), k) @ q
     g = greville_parameters(len(q), k)
     hi = float(len(q) - k + 1)

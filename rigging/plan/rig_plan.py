@@ -29,14 +29,13 @@ from ..geometry.bind import bind_positions, choose_bind_frame
 from ..geometry.envelope import arc_length_weights, envelope_radii_from_mesh, envelope_weights
 from ..geometry.hinge import HingeFit, default_hinge, fit_hinge, jaw_angle
 from ..geometry.jaw import JawMotion, jaw_motion
+from ..geometry.nurbs import eval_nurbs, interpolation_matrix
 from ..geometry.placement import TonguePlacement, fit_tongue_placement
 from ..geometry.procedural import procedural_mandible, procedural_maxilla, procedural_tongue
 from ..geometry.roles import MIN_TONGUE_COILS, check_roles, tongue_roles
 from ..geometry.tongue_curve import (
     chain_along_curve,
-    eval_nurbs,
     hook_weights,
-    interpolation_matrix,
     midline_through,
     segment_bone_counts,
     segment_control_points,

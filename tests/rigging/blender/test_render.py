@@ -109,7 +109,7 @@ def _scene(bpy, duration_s: float = 0.4, **setup):
 @pytest.fixture(scope="module")
 def video(tmp_path_factory):
     bpy = pytest.importorskip("bpy")
-    from ema_rig.rigging.blender.render import render_recording
+    from ema_rig.rigging.blender.render_scene import render_recording
 
     d = tmp_path_factory.mktemp("video")
     rec = synthetic_recording(duration_s=0.4)
@@ -209,7 +209,8 @@ def test_maxilla_is_semi_transparent_and_markers_in_front(bpy, tmp_path):
 
 
 def test_both_views_side_by_side_with_captions(bpy, tmp_path):
-    from ema_rig.rigging.blender.render import add_captions, render_still
+    from ema_rig.rigging.blender.render import render_still
+    from ema_rig.rigging.blender.render_tracks import add_captions
 
     _, setup = _scene(bpy, view="both", resolution=(128, 72))
     assert setup.scene != setup.source and setup.size == (256, 72)
@@ -227,7 +228,8 @@ def test_both_views_side_by_side_with_captions(bpy, tmp_path):
 
 
 def test_setup_errors(bpy):
-    from ema_rig.rigging.blender.render import add_captions, setup_render
+    from ema_rig.rigging.blender.render import setup_render
+    from ema_rig.rigging.blender.render_tracks import add_captions
 
     _, setup = _scene(bpy)
     rig, scene = setup.rig, setup.source
@@ -386,7 +388,7 @@ def test_cli_single_input_error_is_one_line(bpy, tmp_path, capsys):
 
 def test_synthetic_speaker_end_to_end(bpy, tmp_path):
     from ema_rig.ema_bvh.synth import synthetic_audio
-    from ema_rig.rigging.blender.render import render_recording
+    from ema_rig.rigging.blender.render_scene import render_recording
 
     rec, truth = synthetic_speaker(duration_s=0.8)
     wav = write_wav(tmp_path / "s.wav", synthetic_audio(truth, 16000), 16000)

@@ -16,8 +16,8 @@ from scipy.spatial import cKDTree
 from ema_rig.ema_bvh import EmaFormatError, Recording, read_recording
 from ema_rig.ema_bvh.synth import synthetic_speaker
 from ema_rig.rigging.geometry.hinge import jaw_angle, rotate_about_hinge
+from ema_rig.rigging.geometry.nurbs import blender_sample_count
 from ema_rig.rigging.geometry.roles import ROLE_PRESETS, TONGUE_ROLES
-from ema_rig.rigging.geometry.tongue_curve import blender_sample_count
 from ema_rig.rigging.plan.spec import RigSpec
 
 pytestmark = pytest.mark.blender

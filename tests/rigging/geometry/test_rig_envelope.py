@@ -12,13 +12,9 @@ from ema_rig.rigging.geometry.envelope import (
     envelope_radii_from_mesh,
     envelope_weights,
 )
+from ema_rig.rigging.geometry.nurbs import eval_nurbs
 from ema_rig.rigging.geometry.procedural import procedural_tongue
-from ema_rig.rigging.geometry.tongue_curve import (
-    chain_along_curve,
-    eval_nurbs,
-    midline_points,
-    tongue_control_points,
-)
+from ema_rig.rigging.geometry.tongue_curve import chain_along_curve, midline_points, tongue_control_points
 
 HEAD, TAIL = np.array([[0.0, 0.0, 0.0]]), np.array([[0.0, 10.0, 0.0]])
 

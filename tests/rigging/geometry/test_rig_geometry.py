@@ -17,19 +17,21 @@ from ema_rig.rigging.geometry.envelope import (
     envelope_weights,
 )
 from ema_rig.rigging.geometry.hinge import fit_hinge, jaw_angle, rotate_about_hinge
+from ema_rig.rigging.geometry.nurbs import (
+    blender_sample_count,
+    eval_nurbs,
+    interpolation_matrix,
+    nurbs_basis,
+    nurbs_knots,
+)
 from ema_rig.rigging.geometry.procedural import procedural_tongue
 from ema_rig.rigging.geometry.tongue_curve import (
-    blender_sample_count,
     chain_along_curve,
-    eval_nurbs,
     hook_weights,
     hooked_control_points,
-    interpolation_matrix,
     midline_points,
     midline_tangents,
     move_segments,
-    nurbs_basis,
-    nurbs_knots,
     point_displacement,
     polyline_length,
     segment_bone_counts,

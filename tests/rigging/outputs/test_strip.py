@@ -54,7 +54,8 @@ def test_draw_strip_size_and_time_axis(speaker, tmp_path, audio):
 
 def test_strip_under_the_video_with_moving_cursor(speaker, tmp_path):
     pytest.importorskip("bpy")
-    from ema_rig.rigging.blender.render import add_audio, add_data_strip, render_still, set_fps, setup_render
+    from ema_rig.rigging.blender.render import render_still, set_fps, setup_render
+    from ema_rig.rigging.blender.render_tracks import add_audio, add_data_strip
     from ema_rig.rigging.blender.scene import build_scene, new_scene
     from ema_rig.rigging.plan.spec import RigSpec
 

@@ -7,7 +7,7 @@ import pytest
 
 from ema_rig.ema_bvh import EmaFormatError
 from ema_rig.ema_bvh.synth import synthetic_speaker
-from ema_rig.rigging.geometry.tongue_curve import eval_nurbs
+from ema_rig.rigging.geometry.nurbs import eval_nurbs
 from ema_rig.rigging.plan.rig_plan import N_ROOT, plan_rig, through_point_hooks
 from ema_rig.rigging.plan.spec import RigSpec
 
