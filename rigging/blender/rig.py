@@ -50,7 +50,7 @@ from ..geometry.roles import ALL_TONGUE_ROLES
 from ..plan.rig_plan import Mesh, RigPlan, plan_rig
 from ..plan.spec import RigSpec
 from . import parts
-from .anim import goto_frame, new_channels, write_fcurve
+from .anim import goto_frame
 from .coils import (
     add_recording,
     find_coils,
@@ -60,12 +60,10 @@ from .coils import (
     remove_collection_tree,
 )
 from .collision import add_collision
+from .jaw_keys import key_jaw_pivot, key_jaw_values
 from .rig_read import default_spec, recording_from_collection, sample_frames
 
-#: Keyed custom properties of the mandible (the jaw's decomposition, for plotting).
-JAW_PROPS = ("ema_jaw_opening_deg", "ema_jaw_protrusion_mm", "ema_jaw_lateral_mm")
-
-__all__ = ["JAW_PROPS", "Rig", "build_rig", "find_rig", "remove_rig", "rig_collections"]
+__all__ = ["Rig", "build_rig", "find_rig", "recording_of", "remove_rig", "rig_collections"]
 
 _HOOK_ORDER = ("jaw", *ALL_TONGUE_ROLES[::-1])  # jaw first: see add_hooks
 
@@ -213,81 +211,24 @@ def _build(coll: bpy.types.Collection, plan: RigPlan, frames: np.ndarray, scene:
     created.append(rig_coll)
     names.append((rig_coll, f"EMA rig {name}"))
     coll.children.link(rig_coll)
+    make = _Maker(name, s, rig_coll, created, named)
     old_frame, old_sub = scene.frame_current, scene.frame_subframe
     try:
-        hooks: dict[str, bpy.types.Object] = {}
-        for role in plan.tongue_roles:  # a left-out coil keeps its marker but gets no hook
-            coil = plan.roles[role]
-            ob = named(parts.new_empty(f"EMA hook {coil}", "hook", name, rig_coll, created, size=1.0 * s),
-                       f"EMA hook {coil}")
-            ob["ema_hook_role"] = role  # not "ema_role": that marks coils
-            con = ob.constraints.new("COPY_LOCATION")
-            con.target = coils[coil]
-            hooks[role] = ob
-        targets = dict(hooks)
-        pivot = None
-        if plan.has_jaw:
-            pivot = named(parts.new_empty("EMA jaw hinge", "jaw_pivot", name, rig_coll, created,
-                                          display="ARROWS", size=10.0 * s), "EMA jaw hinge")
-            pivot.location = plan.hinge.center_mm * s
-            if spec.jaw == "hinge":
-                con = pivot.constraints.new("LOCKED_TRACK")
-                con.target = coils[plan.roles["jaw"]]
-                con.track_axis, con.lock_axis = "TRACK_Y", "LOCK_X"
-            else:
-                _key_jaw(pivot, plan, frames, s, name, created)
-            targets["jaw"] = pivot
+        hooks, pivot = _hooks_and_pivot(make, plan, coils, frames)
         goto_frame(scene, bind_frame)
         view_layer.update()
-
-        curves = []
-        single = len(plan.curves) == 1
-        for k, cp in enumerate(plan.curves):
-            base = "EMA tongue curve" if single else f"EMA tongue curve {k + 1}"
-            ob = named(parts.new_curve(base, name, cp.points_mm * s, rig_coll, created), base)
-            ob["ema_segment"] = k
-            parts.add_hooks(ob, cp.hooks, targets, _HOOK_ORDER)
-            curves.append(ob)
-
-        envelope = None if plan.envelope_mm is None else tuple(np.asarray(e) * s for e in plan.envelope_mm)
-        arm_ob = named(parts.new_chain("EMA tongue rig", name, plan.joints_mm * s, rig_coll, created, scene,
-                                       view_layer, envelope=envelope), "EMA tongue rig")
-        bones = [b.name for b in arm_ob.data.bones]
-        first = 0
-        for cp, curve in zip(plan.curves, curves, strict=True):
-            parts.spline_ik(arm_ob, bones[first + cp.n_bones - 1], curve, cp.n_bones, spec.volume_preserve)
-            first += cp.n_bones
-
-        tongue = named(parts.new_mesh_object("EMA tongue", "tongue", name, plan.tongue_vertices_mm * s,
-                                             plan.tongue_faces, rig_coll, created), "EMA tongue")
-        parts.write_vertex_groups(tongue, bones, plan.weights)
-        mod = tongue.modifiers.new("EMA tongue rig", "ARMATURE")
-        mod.object = arm_ob
-        mod.use_vertex_groups, mod.use_bone_envelopes = True, False
-
-        mandible = named(parts.new_mesh_object("EMA mandible", "mandible", name, plan.mandible_vertices_mm * s,
-                                               plan.mandible_faces, rig_coll, created), "EMA mandible")
+        curves, arm_ob, tongue = _tongue(make, plan, {**hooks, **({"jaw": pivot} if pivot else {})}, scene,
+                                         view_layer)
+        mandible = make.mesh("EMA mandible", "mandible", plan.mandible_vertices_mm, plan.mandible_faces)
         if pivot is not None:
             view_layer.update()
             mandible.parent = pivot
             mandible.matrix_parent_inverse = pivot.matrix_world.inverted()
             if plan.jaw_motion is not None:
-                _key_jaw_props(mandible, plan, frames, name, created)
-        maxilla = named(parts.new_mesh_object("EMA maxilla", "maxilla", name, plan.maxilla_vertices_mm * s,
-                                              plan.maxilla_faces, rig_coll, created), "EMA maxilla")
+                key_jaw_values(mandible, plan, frames, name, created)
+        maxilla = make.mesh("EMA maxilla", "maxilla", plan.maxilla_vertices_mm, plan.maxilla_faces)
         markers = _markers(coils, spec, name, s, rig_coll, created, named) if spec.markers else {}
-
-        rig_coll["ema_rig_part"] = "rig"
-        rig_coll["ema_recording"] = name
-        rig_coll["ema_rig_spec"] = json.dumps(spec.to_dict())
-        rig_coll["ema_bind_frame"] = int(plan.bind_frame)
-        rig_coll["ema_bind_scene_frame"] = float(bind_frame)
-        rig_coll["ema_hinge_mm"] = [float(v) for v in plan.hinge.center_mm]
-        rig_coll["ema_hinge_fallback"] = bool(plan.hinge.fallback)
-        rig_coll["ema_hinge_reason"] = plan.hinge.reason
-        rig_coll["ema_rig_notes"] = "\n".join(plan.notes)
-        rig_coll["ema_jaw_mode"] = spec.jaw
-        rig_coll["ema_tongue_roles"] = list(plan.tongue_roles)
+        _store_plan(rig_coll, plan, name, bind_frame)
     finally:
         goto_frame(scene, old_frame + old_sub)
     rig = Rig(rig_coll, arm_ob, curves, tongue, mandible, maxilla, pivot, markers, spec, plan.bind_frame,
@@ -295,32 +236,91 @@ def _build(coll: bpy.types.Collection, plan: RigPlan, frames: np.ndarray, scene:
     return rig, names
 
 
-def _key_jaw(pivot: bpy.types.Object, plan: RigPlan, frames: np.ndarray, s: float, name: str,
-             created: list) -> None:
-    """Key the pivot per sample: location = hinge + translation, rotation x = opening angle (bulk writes)."""
-    motion = plan.jaw_motion
-    action = bpy.data.actions.new(f"EMA jaw {name}")
-    created.append(action)
-    bag = new_channels(pivot, action, "EMA jaw hinge")
-    loc = (motion.hinge_mm + motion.translation_mm) * s
-    held = ~motion.valid
-    for i in range(3):
-        write_fcurve(bag, "location", i, frames, loc[:, i], held=held, group="EMA jaw")
-    write_fcurve(bag, "rotation_euler", 0, frames, np.radians(motion.opening_deg), held=held, group="EMA jaw")
+@dataclasses.dataclass
+class _Maker:
+    """What every new part of one rig shares: the recording's name, the scale, the collection, the undo lists."""
+
+    recording: str
+    scale: float
+    collection: bpy.types.Collection
+    created: list
+    named: Any
+
+    def empty(self, base: str, part: str, **kwargs: Any) -> bpy.types.Object:
+        return self.named(parts.new_empty(base, part, self.recording, self.collection, self.created, **kwargs), base)
+
+    def mesh(self, base: str, part: str, vertices_mm: np.ndarray, faces: np.ndarray) -> bpy.types.Object:
+        ob = parts.new_mesh_object(base, part, self.recording, vertices_mm * self.scale, faces, self.collection,
+                                   self.created)
+        return self.named(ob, base)
 
 
-def _key_jaw_props(mandible: bpy.types.Object, plan: RigPlan, frames: np.ndarray, name: str,
-                   created: list) -> None:
-    """The mandible's plottable jaw values: opening (deg), protrusion and lateral shift (mm), keyed per sample."""
-    motion = plan.jaw_motion
-    values = (motion.opening_deg, motion.protrusion_mm, motion.lateral_mm)
-    action = bpy.data.actions.new(f"EMA jaw values {name}")
-    created.append(action)
-    for prop, v in zip(JAW_PROPS, values, strict=True):
-        mandible[prop] = float(v[plan.bind_frame])
-    bag = new_channels(mandible, action, "EMA mandible")
-    for prop, v in zip(JAW_PROPS, values, strict=True):
-        write_fcurve(bag, f'["{prop}"]', 0, frames, np.asarray(v, dtype=float), held=~motion.valid, group="EMA jaw")
+def _hooks_and_pivot(make: _Maker, plan: RigPlan, coils: dict[str, bpy.types.Object],
+                     frames: np.ndarray) -> tuple[dict[str, bpy.types.Object], bpy.types.Object | None]:
+    """One hook empty per hooked tongue coil (COPY_LOCATION) and the jaw hinge empty (keyed or LOCKED_TRACK)."""
+    s = make.scale
+    hooks: dict[str, bpy.types.Object] = {}
+    for role in plan.tongue_roles:  # a left-out coil keeps its marker but gets no hook
+        coil = plan.roles[role]
+        ob = make.empty(f"EMA hook {coil}", "hook", size=1.0 * s)
+        ob["ema_hook_role"] = role  # not "ema_role": that marks coils
+        con = ob.constraints.new("COPY_LOCATION")
+        con.target = coils[coil]
+        hooks[role] = ob
+    if not plan.has_jaw:
+        return hooks, None
+    pivot = make.empty("EMA jaw hinge", "jaw_pivot", display="ARROWS", size=10.0 * s)
+    pivot.location = plan.hinge.center_mm * s
+    if plan.spec.jaw == "hinge":
+        con = pivot.constraints.new("LOCKED_TRACK")
+        con.target = coils[plan.roles["jaw"]]
+        con.track_axis, con.lock_axis = "TRACK_Y", "LOCK_X"
+    else:
+        key_jaw_pivot(pivot, plan, frames, s, make.recording, make.created)
+    return hooks, pivot
+
+
+def _tongue(make: _Maker, plan: RigPlan, targets: dict[str, bpy.types.Object], scene: bpy.types.Scene,
+            view_layer: bpy.types.ViewLayer) -> tuple[list[bpy.types.Object], bpy.types.Object, bpy.types.Object]:
+    """The hooked midline curve(s), the Spline-IK bone chain on them and the tongue mesh skinned to it."""
+    s, spec = make.scale, plan.spec
+    curves = []
+    single = len(plan.curves) == 1
+    for k, cp in enumerate(plan.curves):
+        base = "EMA tongue curve" if single else f"EMA tongue curve {k + 1}"
+        ob = make.named(parts.new_curve(base, make.recording, cp.points_mm * s, make.collection, make.created), base)
+        ob["ema_segment"] = k
+        parts.add_hooks(ob, cp.hooks, targets, _HOOK_ORDER)
+        curves.append(ob)
+    envelope = None if plan.envelope_mm is None else tuple(np.asarray(e) * s for e in plan.envelope_mm)
+    arm_ob = make.named(parts.new_chain("EMA tongue rig", make.recording, plan.joints_mm * s, make.collection,
+                                        make.created, scene, view_layer, envelope=envelope), "EMA tongue rig")
+    bones = [b.name for b in arm_ob.data.bones]
+    first = 0
+    for cp, curve in zip(plan.curves, curves, strict=True):
+        parts.spline_ik(arm_ob, bones[first + cp.n_bones - 1], curve, cp.n_bones, spec.volume_preserve)
+        first += cp.n_bones
+    tongue = make.mesh("EMA tongue", "tongue", plan.tongue_vertices_mm, plan.tongue_faces)
+    parts.write_vertex_groups(tongue, bones, plan.weights)
+    mod = tongue.modifiers.new("EMA tongue rig", "ARMATURE")
+    mod.object = arm_ob
+    mod.use_vertex_groups, mod.use_bone_envelopes = True, False
+    return curves, arm_ob, tongue
+
+
+def _store_plan(rig_coll: bpy.types.Collection, plan: RigPlan, name: str, bind_frame: float) -> None:
+    """What :func:`find_rig` reads back from a saved .blend: the spec, the bind sample, the hinge, the notes."""
+    rig_coll["ema_rig_part"] = "rig"
+    rig_coll["ema_recording"] = name
+    rig_coll["ema_rig_spec"] = json.dumps(plan.spec.to_dict())
+    rig_coll["ema_bind_frame"] = int(plan.bind_frame)
+    rig_coll["ema_bind_scene_frame"] = float(bind_frame)
+    rig_coll["ema_hinge_mm"] = [float(v) for v in plan.hinge.center_mm]
+    rig_coll["ema_hinge_fallback"] = bool(plan.hinge.fallback)
+    rig_coll["ema_hinge_reason"] = plan.hinge.reason
+    rig_coll["ema_rig_notes"] = "\n".join(plan.notes)
+    rig_coll["ema_jaw_mode"] = plan.spec.jaw
+    rig_coll["ema_tongue_roles"] = list(plan.tongue_roles)
 
 
 def _markers(coils: dict[str, bpy.types.Object], spec: RigSpec, name: str, s: float,

@@ -142,40 +142,50 @@ def draw_strip(rec: Recording, rows: Sequence[str], path: str | os.PathLike, siz
         _audio_row(axes[k], kind, Path(wav), t0, t1, audio_start_s)
         axes[k].set_ylabel("sound", rotation=0, ha="right", va="center", fontsize=font)
         k += 1
-    palette = ("#c0392b", "#2471a3", "#1e8449", "#7d3c98")
     for sig in signals:
-        ax = axes[k]
-        vals = sig.values if sig.values.ndim == 2 else sig.values[:, None]
-        names = sig.components or ("",)
-        for j in range(vals.shape[1]):
-            ax.plot(t, vals[:, j], color=palette[j % len(palette)], linewidth=1.0,
-                    label=names[j] if len(names) > 1 else None)
-        finite = vals[np.isfinite(vals)]
-        span = ""
-        if finite.size:
-            lo, hi = float(finite.min()), float(finite.max())
-            pad = max(0.08 * (hi - lo), 0.5)
-            ax.set_ylim(lo - pad, hi + pad)
-            span = f"\n{lo:.0f}…{hi:.0f}"
-        ax.set_yticks([])
-        if len(names) > 1:
-            ax.legend(loc="upper right", fontsize=font * 0.75, frameon=False, ncol=len(names), borderpad=0,
-                      handlelength=1.0, bbox_to_anchor=(1.0, 1.15))
-        ax.set_ylabel(f"{sig.name} ({sig.unit}){span}", rotation=0, ha="right", va="center", fontsize=font * 0.9)
+        _signal_row(axes[k], sig, t, font)
         k += 1
     if len(labels):
-        ax = axes[k]
-        ax.set_ylim(0, 1)
-        ax.set_yticks([])
-        ax.set_ylabel("labels", rotation=0, ha="right", va="center", fontsize=font)
-        for lab in labels:
-            a, b = lab.start_s + audio_start_s, lab.end_s + audio_start_s
-            if b < t0 or a > t1:
-                continue
-            ax.axvline(max(a, t0), color="#999999", linewidth=0.6)
-            if lab.text.strip():
-                ax.text(0.5 * (max(a, t0) + min(b, t1)), 0.5, lab.text, ha="center", va="center", fontsize=font,
-                        clip_on=True)
+        _label_row(axes[k], labels, t0, t1, audio_start_s, font)
     out = Path(path)
     fig.savefig(out, dpi=dpi, facecolor="white")
     return StripImage(out, (w, h), t0, t1, left * w, right * w)
+
+
+_PALETTE = ("#c0392b", "#2471a3", "#1e8449", "#7d3c98")
+
+
+def _signal_row(ax: Any, sig: Any, t: np.ndarray, font: float) -> None:
+    """One signal's row: its components as lines, the value range in the label, a legend for several."""
+    vals = sig.values if sig.values.ndim == 2 else sig.values[:, None]
+    names = sig.components or ("",)
+    for j in range(vals.shape[1]):
+        ax.plot(t, vals[:, j], color=_PALETTE[j % len(_PALETTE)], linewidth=1.0,
+                label=names[j] if len(names) > 1 else None)
+    finite = vals[np.isfinite(vals)]
+    span = ""
+    if finite.size:
+        lo, hi = float(finite.min()), float(finite.max())
+        pad = max(0.08 * (hi - lo), 0.5)
+        ax.set_ylim(lo - pad, hi + pad)
+        span = f"\n{lo:.0f}…{hi:.0f}"
+    ax.set_yticks([])
+    if len(names) > 1:
+        ax.legend(loc="upper right", fontsize=font * 0.75, frameon=False, ncol=len(names), borderpad=0,
+                  handlelength=1.0, bbox_to_anchor=(1.0, 1.15))
+    ax.set_ylabel(f"{sig.name} ({sig.unit}){span}", rotation=0, ha="right", va="center", fontsize=font * 0.9)
+
+
+def _label_row(ax: Any, labels: Sequence[Any], t0: float, t1: float, audio_start_s: float, font: float) -> None:
+    """The label tier: a line at each interval's start and its text in the middle."""
+    ax.set_ylim(0, 1)
+    ax.set_yticks([])
+    ax.set_ylabel("labels", rotation=0, ha="right", va="center", fontsize=font)
+    for lab in labels:
+        a, b = lab.start_s + audio_start_s, lab.end_s + audio_start_s
+        if b < t0 or a > t1:
+            continue
+        ax.axvline(max(a, t0), color="#999999", linewidth=0.6)
+        if lab.text.strip():
+            ax.text(0.5 * (max(a, t0) + min(b, t1)), 0.5, lab.text, ha="center", va="center", fontsize=font,
+                    clip_on=True)

@@ -247,17 +247,28 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
         curves = [CurvePlan(points, hooks, spec.chain_bones)]
         joints = chain_along_curve(eval_nurbs(points, 4, 4000), spec.chain_bones)
 
-    placement = None
-    if "tongue" in meshes or spec.tongue_mesh:
-        tv, tf = meshes["tongue"] if "tongue" in meshes else _load(spec.tongue_mesh, spec.tongue_units,
-                                                                  spec.tongue_axes)
-        if _median_edge(tv, tf) > TONGUE_EDGE_MM:  # coarse: split to ~2 mm edges (a fine mesh is kept)
-            tv, tf = subdivide_to_edge(tv, tf, TONGUE_EDGE_MM)
-        placement = fit_tongue_placement(tv, q, tf)
-        tv = placement.apply(tv)
-    else:
-        tv, tf = procedural_tongue(q)
+    tv, tf, placement = _tongue_mesh(spec, meshes, q)
+    weights, envelope = _skin(spec, tv, joints)
+    mv, mf, xv, xf = _jaw_meshes(spec, meshes, placement, hinge, upper, lower, has_jaw)
+    return RigPlan(spec, roles, frame, bind, q, curves, joints, tv, tf, weights, envelope, mv, mf, xv, xf,
+                   hinge, has_jaw, upper, lower, placement, notes, hooked, motion)
 
+
+def _tongue_mesh(spec: RigSpec, meshes: Mapping[str, Mesh], q: np.ndarray,
+                 ) -> tuple[np.ndarray, np.ndarray, TonguePlacement | None]:
+    """The tongue mesh under the through points ``q``: the user's (subdivided if coarse, placed) or built in."""
+    if "tongue" not in meshes and not spec.tongue_mesh:
+        tv, tf = procedural_tongue(q)
+        return tv, tf, None
+    tv, tf = meshes["tongue"] if "tongue" in meshes else _load(spec.tongue_mesh, spec.tongue_units, spec.tongue_axes)
+    if _median_edge(tv, tf) > TONGUE_EDGE_MM:  # coarse: split to ~2 mm edges (a fine mesh is kept)
+        tv, tf = subdivide_to_edge(tv, tf, TONGUE_EDGE_MM)
+    placement = fit_tongue_placement(tv, q, tf)
+    return placement.apply(tv), tf, placement
+
+
+def _skin(spec: RigSpec, tv: np.ndarray, joints: np.ndarray) -> tuple[np.ndarray, tuple | None]:
+    """Skinning weights of the tongue vertices to the bones (arc length or envelopes) and the envelopes."""
     envelope = None
     if spec.skin_weights == "arc":
         weights = arc_length_weights(tv, joints)
@@ -267,7 +278,12 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
         weights = envelope_weights(tv, joints[:-1], joints[1:], *envelope)
     if not np.all(weights.sum(axis=1) > 1e-4):  # a vertex without weight would not move
         raise SettingsError("some tongue vertices get no skinning weight")
+    return weights, envelope
 
+
+def _jaw_meshes(spec: RigSpec, meshes: Mapping[str, Mesh], placement: TonguePlacement | None, hinge: HingeFit,
+                upper: np.ndarray, lower: np.ndarray, has_jaw: bool) -> tuple[np.ndarray, ...]:
+    """Mandible and maxilla ``(mv, mf, xv, xf)``: the user's (with the tongue's rigid placement) or built in."""
     if "mandible" in meshes or spec.mandible_mesh:
         mv, mf = meshes["mandible"] if "mandible" in meshes else _load(spec.mandible_mesh, spec.mandible_units,
                                                                       spec.mandible_axes)
@@ -282,8 +298,7 @@ def plan_rig(rec: Recording, spec: RigSpec, meshes: Mapping[str, Mesh] | None = 
         xv = _rigid(placement if spec.maxilla_frame == "tongue" else None, xv)
     else:
         xv, xf = procedural_maxilla(upper, teeth=True, velum=True)  # the anatomical default
-    return RigPlan(spec, roles, frame, bind, q, curves, joints, tv, tf, weights, envelope, mv, mf, xv, xf,
-                   hinge, has_jaw, upper, lower, placement, notes, hooked, motion)
+    return mv, mf, xv, xf
 
 
 #: Radius (mm) of the smooth pull that puts the procedural mandible's surface through the jaw coil.

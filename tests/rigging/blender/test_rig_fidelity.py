@@ -36,7 +36,7 @@ def _build(bpy, rec, **fields):
 def test_jaw_follows_its_coil_on_every_axis(bpy, shared_data, which):
     from ema_rig.rigging.blender.anim import object_fcurves
     from ema_rig.rigging.blender.evaluate import sample_rig
-    from ema_rig.rigging.blender.rig import JAW_PROPS
+    from ema_rig.rigging.blender.jaw_keys import JAW_PROPS
 
     rec, fields = _recording(shared_data, which)
     _, rig = _build(bpy, rec, **fields)
