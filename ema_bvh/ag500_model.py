@@ -1,4 +1,4 @@
-"""Carstens AG500 amplitude model as in TAPADM ``calcamps.m`` (docs/formats.md 4.7-4.8).
+"""Carstens AG500 amplitude model as in TAPADM ``calcamps.m`` (docs/formats.md, *AG500 amplitudes*).
 
 Six transmitter coils sit on a sphere of radius ``RK = 0.3375`` m around the TAPAD
 origin; each is a point dipole.  For a sensor at position ``p`` (mm) with unit coil

@@ -3,7 +3,7 @@
 Every node becomes a "coil" except a channel-less ROOT that only groups
 children (Blender's ``ROOT __0``).  World positions come from forward
 kinematics, reading position channels as the node's full local position
-(OFFSET included, undeclared axes 0: Blender's reading, formats.md 7.4), so the
+(OFFSET included, undeclared axes 0: Blender's reading: docs/formats.md, *BVH input*), so the
 flat EMA layouts give the channel values directly.  The coil axis is the world
 rotation applied to the rest direction (End Site, else the mean child offset,
 else +Y as Blender does).  Bad input raises only :class:`EmaFormatError`.

@@ -6,7 +6,7 @@ Contract (see also :func:`write_bvh`):
   BVH import (forward −Z, up Y) puts every coil back at its canonical position;
 * units: millimetres × ``scale`` (import into Blender with ``global_scale=0.001``);
 * positions are absolute: each position channel holds the full coordinate and
-  the OFFSET is the coil's first valid position (formats.md 7.4);
+  the OFFSET is the coil's first valid position (docs/bvh.md);
 * orientation (``rotation="euler"``): per coil a pole axis p and rest axis a are
   chosen (:mod:`.orientation`); the End Site lies along a and the Euler channels
   ``<p> <q> <a>`` = (φ, −θ, 0) satisfy R · a = n exactly;

@@ -1,6 +1,6 @@
 """Carstens AG500 / AG50x (AG501) ``.pos``, ``.amp`` and text-table readers, and a ``.pos`` writer.
 
-Layouts (docs/formats.md section 4): little-endian float32, per frame and channel
+Layouts (docs/formats.md, *Carstens*): little-endian float32, per frame and channel
 ``x y z phi theta rms extra`` (mm, degrees).  AG500 files have no header (12
 channels, 200 Hz); AG50x files start with an ``AG50xDATA_V00n`` text header whose
 second line gives its size in bytes.  Carstens axes (x front, y subject's left,

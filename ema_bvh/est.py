@@ -1,6 +1,6 @@
 """Edinburgh Speech Tools ``EST_Track`` files (binary and ASCII): reader and writer.
 
-Follows ``docs/formats.md`` section 1: the header is a key map (any order), the
+Follows ``docs/formats.md``, *EST_Track*: the header is a key map (any order), the
 body is float32 records ``time, [break flag], channels`` (binary) or a token
 stream (ASCII).  Break flags (frame absent) and NaN (channel absent) are kept
 apart: ``EstTrack.breaks`` and NaN in ``EstTrack.values``.
@@ -183,7 +183,7 @@ def _read_open_track(fh, spath: str, records: bool = False) -> EstTrack:
         raise EmaFormatError(spath, f"NumChannels {n_channels} is more than a {size}-byte file can hold",
                              offset=offsets["NumChannels"])
     channels = _channel_names(header, offsets, n_channels, spath)
-    has_breaks = "BreaksPresent" in header  # presence alone counts (formats.md 1.2)
+    has_breaks = "BreaksPresent" in header  # presence alone counts (docs/formats.md, EST_Track)
     binary = header.get("DataType") == "binary"
     data_offset = None
     if binary:

@@ -1,7 +1,7 @@
 """Head correction and occlusal-plane alignment: rigid transforms applied to a Recording.
 
 Pure numpy (no scipy): every frame's transform comes from one batched SVD.
-Positions AND coil axes are transformed (formats.md 9.5); every function returns
+Positions AND coil axes are transformed (docs/formats.md, *Coil axes and head correction*); every function returns
 a new Recording and appends what it did to ``meta["processing"]`` (a list of dicts).
 """
 

@@ -1,6 +1,6 @@
 """Channel layouts: which EST channels hold which coil's position, orientation and extras.
 
-Presets (``docs/formats.md`` sections 2-4):
+Presets (``docs/formats.md``, *Channel layouts*):
 
 * ``generic``: ``<coil>_<component>``; ``x y z`` or ``px py pz`` position,
   ``ox oy oz`` coil axis, anything else (``rms``, ``phi`` …) goes to
@@ -529,7 +529,7 @@ def _est_to_recording(track: EstTrack, layout: str | os.PathLike | Layout | None
                                                (_header_units(track.header), "header"),
                                                (lay.default_units, "preset")) if u is not None)
     if unit_from == "preset" and lay.name == "mngu0":
-        # formats.md 2.1: sources disagree on mngu0's unit; decide from the data range.
+        # docs/formats.md, Channel layouts: sources disagree on mngu0's unit; decide from the data range.
         # distances: the axis order does not matter; the rows _units_from_spread samples
         sample = _gather(values[:: max(1, values.shape[0] // 200)], pos_cols, fill=0.0).astype(np.float64)
         unit, unit_from = _units_from_spread(sample), "data range"

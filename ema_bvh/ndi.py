@@ -1,4 +1,4 @@
-"""NDI Wave TSV export reader (docs/formats.md section 5).
+"""NDI Wave TSV export reader (docs/formats.md, *NDI Wave*).
 
 Layout: a header row ``AudioTime[s] MeasId WavId`` followed by one group of nine
 columns per sensor (``Sensor K Id``, ``Sensor K Status``, ``X[mm] Y[mm] Z[mm]``,

@@ -1,7 +1,7 @@
 """Coil axes ↔ BVH Euler channels, and the canonical ↔ BVH axis map.
 
 A coil axis n has 2 degrees of freedom; BVH stores 3 Euler angles.  We use the
-"azimuth/elevation" closed form (formats.md 9.3.1) generalised to any of the
+"azimuth/elevation" closed form generalised to any of the
 three BVH axes as the *pole* p.  With the right-handed cyclic triple
 (a, q, p) = (rest axis, third axis, pole):
 
@@ -90,7 +90,7 @@ def sign_continuous(axes: np.ndarray) -> tuple[np.ndarray, int]:
     """Flip axes (F, 3) so that consecutive ones never point apart (n · n_prev ≥ 0).
 
     The measured coil axis is a line; devices may report either sign between
-    samples (formats.md 9.4).  Returns the flipped copy and the number of flips.
+    samples (docs/formats.md, *Coil axes and head correction*).  Returns the flipped copy and the number of flips.
     """
     n = np.asarray(axes, dtype=np.float64)
     if n.shape[0] < 2:
@@ -105,7 +105,7 @@ def choose_pole(axes: np.ndarray) -> int:
     """BVH axis (0/1/2) that the directions ``axes`` (F, 3) stay farthest from (minimax |n·p|).
 
     Ties (and empty input) prefer Z, then X, then Y, so that a coil without
-    data gets the closed form of formats.md 9.3.1 (rest axis +X, channels Z Y X).
+    data gets the closed form above (rest axis +X, channels Z Y X).
     """
     n = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
     if n.shape[0] == 0:

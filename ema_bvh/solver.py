@@ -1,6 +1,6 @@
 """Carstens AG500 position solver: raw amplitudes (``.amp``) → coil positions and axes.
 
-The model is TAPADM's (:mod:`.ag500_model`, docs/formats.md 4.8); every sample
+The model is TAPADM's (:mod:`.ag500_model`, docs/formats.md, *AG500 amplitudes*); every sample
 is fitted by Levenberg–Marquardt from its predecessor's result, as TAPADM does,
 but many samples at once (:mod:`.ag500_track`).  The output is what reading the
 equivalent ``.pos`` with :func:`~.carstens.read_pos` gives: canonical axes, mm,
