@@ -49,10 +49,15 @@ def _beside_blend(context: bpy.types.Context, suffix: str) -> str:
 
 
 class _SaveFile:
-    """Write next to the saved .blend by default; an unsaved file (or Shift) opens the file browser."""
+    """A file written from the active recording's rig: next to the saved .blend by default; an unsaved file
+    (or Shift) opens the file browser."""
 
     filepath: StringProperty(name="File Path", subtype="FILE_PATH", options={"SKIP_SAVE"})
     _suffix = ""
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return _poll_rig(cls, context)
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         if not self.filepath:
@@ -88,10 +93,6 @@ class EMA_OT_evaluate_rig(_SaveFile, bpy.types.Operator):
                               description="A tongue role (tongue_blade, …) to leave unhooked in a rebuilt rig "
                                           "and predict from the mesh; NONE evaluates the rig as built")
     _suffix = "evaluation.json"
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return _poll_rig(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         from ..rigging.blender.evaluate import save_evaluation
@@ -140,10 +141,6 @@ class EMA_OT_export_gltf(_SaveFile, bpy.types.Operator):
                             min=1, soft_max=10)
     coil_markers: BoolProperty(name="Coil Markers", description="Include the coil marker spheres", default=True)
     _suffix = "rig.glb"
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return _poll_rig(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         from ..rigging.blender.export import export_gltf, export_notes

@@ -15,14 +15,19 @@ from .props import active_recording
 from .props_rig import role_label
 
 
-class EMA_PT_recording(bpy.types.Panel):
+class SidebarPanel:
+    """What every EMA panel shares: the 3-D view's sidebar, the EMA tab."""
+
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "EMA"
+
+
+class EMA_PT_recording(SidebarPanel, bpy.types.Panel):
     """Import buttons and what the active recording holds: rate, duration, coils, gaps"""
 
     bl_idname = "EMA_PT_recording"
     bl_label = "Recording"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "EMA"
     bl_order = 0
 
     def draw(self, context: bpy.types.Context) -> None:
@@ -73,12 +78,8 @@ def _rig_collection(recording: bpy.types.Collection | None) -> bpy.types.Collect
     return found[0] if found else None
 
 
-class RigSection:
-    """What every EMA sidebar panel shares: the 3-D view's sidebar, the EMA tab."""
-
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "EMA"
+class RigSection(SidebarPanel):
+    """A sidebar panel that needs the add-on's scene settings."""
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:

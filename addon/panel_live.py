@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import bpy
 
+from .panel import SidebarPanel
 
-class EMA_PT_live(bpy.types.Panel):
+
+class EMA_PT_live(SidebarPanel, bpy.types.Panel):
     """Follow a running articulograph (Lab Streaming Layer) with the rig; latency and recording"""
 
     bl_idname = "EMA_PT_live"
     bl_label = "Live"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "EMA"
     bl_order = 40
     bl_options = frozenset({"DEFAULT_CLOSED"})
 

@@ -26,12 +26,13 @@ def special_kind(mode: int) -> str | None:
     return None if stat.S_ISREG(mode) else "not a regular file"
 
 
-def input_error(path: str | os.PathLike, exc: OSError) -> EmaFormatError:
-    """The EmaFormatError for an OSError raised while opening or reading ``path``."""
+def input_error(path: str | os.PathLike, exc: OSError, expected: str = "an EMA file") -> EmaFormatError:
+    """The EmaFormatError for an OSError raised while opening or reading ``path`` (``expected``: what it
+    should have been, for the message about a folder)."""
     if isinstance(exc, FileNotFoundError):
         return EmaFormatError(path, "no such file")
     if isinstance(exc, IsADirectoryError):
-        return EmaFormatError(path, "is a directory, expected an EMA file")
+        return EmaFormatError(path, f"is a directory, expected {expected}")
     if isinstance(exc, NotADirectoryError):
         return EmaFormatError(path, "no such file (a folder on the way is a file)")
     return EmaFormatError(path, f"cannot be read: {exc.strerror or exc}")

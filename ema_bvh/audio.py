@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._files import input_error
 from .errors import EmaFormatError, SettingsError
 
 __all__ = [
@@ -73,12 +74,8 @@ def wav_info(path: str | os.PathLike) -> WavInfo:
         size = p.stat().st_size
         with open(p, "rb") as fh:
             return _parse_header(p, fh, size)
-    except FileNotFoundError:
-        raise EmaFormatError(p, "no such file") from None
-    except IsADirectoryError:
-        raise EmaFormatError(p, "is a directory, expected a WAV file") from None
     except OSError as exc:
-        raise EmaFormatError(p, f"cannot be read: {exc.strerror or exc}") from None
+        raise input_error(p, exc, "a WAV file") from None
 
 
 def _parse_header(p: Path, fh, size: int) -> WavInfo:

@@ -15,6 +15,7 @@ import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from ._files import input_error
 from .errors import EmaFormatError, SettingsError
 
 __all__ = ["HTK_MIN_UNITS", "LABEL_SUFFIXES", "Label", "Tier", "candidate_stems", "find_companion",
@@ -125,12 +126,8 @@ def _read_text(p: Path) -> str:
         if size > MAX_LABEL_FILE:
             raise EmaFormatError(p, f"{size} bytes is too large for a label file")
         data = p.read_bytes()
-    except FileNotFoundError:
-        raise EmaFormatError(p, "no such file") from None
-    except IsADirectoryError:
-        raise EmaFormatError(p, "is a directory, expected a label file") from None
     except OSError as exc:
-        raise EmaFormatError(p, f"cannot be read: {exc.strerror or exc}") from None
+        raise input_error(p, exc, "a label file") from None
     if not data.strip():
         raise EmaFormatError(p, "file is empty, expected labels", offset=0)
     if data.startswith(b"ooBinaryFile"):

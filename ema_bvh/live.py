@@ -22,13 +22,14 @@ LSL timestamp and writes an EST file that :func:`.readers.read_recording` opens.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
 import threading
 import time
 import tomllib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +39,7 @@ from .errors import EmaError, SettingsError
 from .recording import Recording
 
 __all__ = ["DEFAULT_TYPE", "LiveBlock", "LiveCorrector", "LiveError", "LiveRecorder", "LiveSource",
-           "StreamLayout", "StreamLost", "stream_info", "stream_recording"]
+           "StreamLayout", "StreamLost", "replaying", "stream_info", "stream_recording"]
 
 #: LSL stream type of ``ema-rig stream`` and the default type a :class:`LiveSource` looks for.
 DEFAULT_TYPE = "EMA"
@@ -315,6 +316,23 @@ def stream_recording(rec: Recording, name: str = "ema-rig", *, stream_type: str 
         return pushed
     finally:
         del outlet
+
+
+@contextlib.contextmanager
+def replaying(rec: Recording, name: str, *, speed: float = 1.0, wait_for_consumer: float | None = 10.0,
+              join_s: float = 15.0) -> Iterator[threading.Thread]:
+    """Replay ``rec`` as an LSL outlet (:func:`stream_recording`) in a background thread while the block runs,
+    e.g. to try live mode without an articulograph; on leaving the block the replay stops and the thread is
+    joined (for up to ``join_s`` seconds; the thread is yielded, so a caller can check that it ended)."""
+    stop = threading.Event()
+    thread = threading.Thread(target=stream_recording, args=(rec, name), daemon=True,
+                              kwargs={"stop": stop, "wait_for_consumer": wait_for_consumer, "speed": speed})
+    thread.start()
+    try:
+        yield thread
+    finally:
+        stop.set()
+        thread.join(join_s)
 
 
 # ----------------------------------------------------------------------------- inlet

@@ -355,20 +355,14 @@ def test_pylsl_comes_from_the_zip_with_its_liblsl(lsl):
 @pytest.fixture
 def stream(ext, lsl, shared_data):
     """The extension's own replay (``ema-rig stream``'s library function) in a thread, stopping by itself."""
-    import threading
     import uuid
 
     live = importlib.import_module(f"{MODULE}.ema_bvh.live")
     readers = importlib.import_module(f"{MODULE}.ema_bvh.readers")
     rec = readers.read_recording(shared_data / "ag501/0021.pos").frames(slice(0, 1500))
     name = f"ema-rig-stock-{uuid.uuid4().hex[:10]}"
-    stop = threading.Event()
-    thread = threading.Thread(target=live.stream_recording, args=(rec, name),
-                              kwargs={"stop": stop, "wait_for_consumer": 10.0, "speed": 2.0}, daemon=True)
-    thread.start()
-    yield rec, name
-    stop.set()
-    thread.join(15.0)
+    with live.replaying(rec, name, speed=2.0) as thread:
+        yield rec, name
     assert not thread.is_alive()
 
 

@@ -27,18 +27,13 @@ def live(bpy, installed_extension, lsl_loopback):
 
 @pytest.fixture
 def outlet(shared_data):
-    from ema_rig.ema_bvh.live import stream_recording
+    from ema_rig.ema_bvh.live import replaying
     from ema_rig.ema_bvh.readers import read_recording
 
     rec = read_recording(shared_data / "ag501/0021.pos").frames(slice(0, 1500))
     name = f"ema-rig-blender-{uuid.uuid4().hex[:10]}"
-    stop = threading.Event()
-    thread = threading.Thread(target=stream_recording, args=(rec, name),
-                              kwargs={"stop": stop, "wait_for_consumer": 10.0, "speed": 2.0}, daemon=True)
-    thread.start()
-    yield rec, name
-    stop.set()
-    thread.join(15.0)
+    with replaying(rec, name, speed=2.0) as thread:
+        yield rec, name
     assert not thread.is_alive()
 
 
