@@ -34,7 +34,7 @@ LSL_CONFIG = "[multicast]\nResolveScope = machine\n[lab]\nKnownPeers = {127.0.0.
 
 OUTLET = """
 import sys, threading
-from ema_rig.ema_bvh.live import stream_recording
+from ema_rig.ema_bvh.live_outlet import stream_recording
 from ema_rig.ema_bvh.readers import read_recording
 rec = read_recording(sys.argv[1])
 stop = threading.Event()

@@ -46,7 +46,8 @@ def per_frame(tmp: Path, frames: int) -> list[tuple[str, float]]:
 
 def with_strip(tmp: Path, frames: int) -> list[tuple[str, float]]:
     from ema_rig.ema_bvh.labels import Label
-    from ema_rig.ema_bvh.synth import synthetic_audio, synthetic_speaker, write_wav
+    from ema_rig.ema_bvh.synth import synthetic_speaker
+    from ema_rig.ema_bvh.synth_audio import synthetic_audio, write_wav
     from ema_rig.rigging.blender import render
     from ema_rig.rigging.blender.scene import build_scene, new_scene
     from ema_rig.rigging.cli.render import quiet_stdout
@@ -75,7 +76,8 @@ def with_strip(tmp: Path, frames: int) -> list[tuple[str, float]]:
 
 def _utterance(tmp: Path, name: str, seconds: float, seed: int, wav: bool) -> Path:
     from ema_rig.ema_bvh import write_est
-    from ema_rig.ema_bvh.synth import synthetic_audio, synthetic_speaker, write_wav
+    from ema_rig.ema_bvh.synth import synthetic_speaker
+    from ema_rig.ema_bvh.synth_audio import synthetic_audio, write_wav
 
     rec, truth = synthetic_speaker(duration_s=seconds, seed=seed)
     path = tmp / f"{name}.ema"

@@ -24,7 +24,8 @@ ROOT = HERE.parent
 
 def main() -> None:
     from ema_rig.ema_bvh.labels import Label
-    from ema_rig.ema_bvh.synth import synthetic_audio, synthetic_speaker, write_wav
+    from ema_rig.ema_bvh.synth import synthetic_speaker
+    from ema_rig.ema_bvh.synth_audio import synthetic_audio, write_wav
     from ema_rig.rigging.blender.export_page import export_page
     from ema_rig.rigging.blender.render import render_still, set_fps, setup_render
     from ema_rig.rigging.blender.render_tracks import add_audio, add_data_strip

@@ -37,7 +37,8 @@ import numpy as np
 
 from .axes import normalize, quaternion_to_matrix, to_canonical
 from .errors import SettingsError
-from .live import LiveBlock, LiveError, StreamLayout, pylsl_module, stream_info
+from .live import LiveBlock, LiveError, StreamLayout, pylsl_module
+from .live_outlet import stream_info
 
 __all__ = ["DEFAULT_PORT", "WaveClient", "WaveFrame", "bridge_wave", "frames_to_block", "pack_frame",
            "pack_packet", "parse_frame"]

@@ -28,7 +28,8 @@ import bpy
 import numpy as np
 
 from ...ema_bvh.errors import SettingsError
-from ...ema_bvh.live import LiveCorrector, LiveError, LiveRecorder, LiveSource, StreamLost
+from ...ema_bvh.live import LiveError, StreamLost
+from ...ema_bvh.live_inlet import LiveCorrector, LiveRecorder, LiveSource
 from ..geometry import keys
 from .coils import find_coils, recording_info, remove_recording
 

@@ -54,7 +54,7 @@ def _bvh(demo: Demo) -> None:
 
 
 def _audio(demo: Demo) -> None:
-    from ...ema_bvh.synth import synthetic_audio, write_wav
+    from ...ema_bvh.synth_audio import synthetic_audio, write_wav
 
     demo.files["wav"] = write_wav(demo.out_dir / "synthetic.wav", synthetic_audio(demo.truth, demo.audio_rate),
                                   demo.audio_rate)

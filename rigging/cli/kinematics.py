@@ -224,7 +224,7 @@ def _textgrid_path(args: argparse.Namespace, src: Path, rel: Path, n_inputs: int
 
 
 def _landmarks(args: argparse.Namespace) -> int:
-    from ...ema_bvh.landmarks import plot_gesture, write_landmarks_csv, write_landmarks_textgrid
+    from ...ema_bvh.landmark_output import plot_gesture, write_landmarks_csv, write_landmarks_textgrid
 
     _check_suffix(args.csv, (".csv",), "--csv")
     _check_suffix(args.plot, (".png",), "--plot")

@@ -31,7 +31,7 @@ def _until_ctrl_c(run, what: str) -> int:
 
 
 def _stream(args: argparse.Namespace) -> int:
-    from ...ema_bvh.live import stream_recording
+    from ...ema_bvh.live_outlet import stream_recording
     from ...ema_bvh.processing import process
     from ...ema_bvh.readers import read_recording
 
@@ -64,7 +64,8 @@ def add_stream(subparsers: argparse._SubParsersAction) -> None:
 def _record(args: argparse.Namespace) -> int:
     import time
 
-    from ...ema_bvh.live import LiveRecorder, LiveSource, StreamLost
+    from ...ema_bvh.live import StreamLost
+    from ...ema_bvh.live_inlet import LiveRecorder, LiveSource
 
     source = LiveSource(args.name, args.type or None, layout=args.layout, timeout=args.timeout).open()
     layout = source.layout

@@ -9,6 +9,7 @@ import pytest
 from scipy.optimize import brentq
 
 from ema_rig.ema_bvh.labels import Label, read_tiers
+from ema_rig.ema_bvh.landmark_output import write_landmarks_csv, write_landmarks_textgrid
 from ema_rig.ema_bvh.landmarks import (
     LANDMARKS,
     GestureFinder,
@@ -16,8 +17,6 @@ from ema_rig.ema_bvh.landmarks import (
     TrackSignal,
     gestures_for_labels,
     landmark_signal,
-    write_landmarks_csv,
-    write_landmarks_textgrid,
 )
 from ema_rig.ema_bvh.recording import Recording
 

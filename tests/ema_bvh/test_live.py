@@ -16,16 +16,9 @@ import uuid
 import numpy as np
 import pytest
 
-from ema_rig.ema_bvh.live import (
-    LiveBlock,
-    LiveCorrector,
-    LiveError,
-    LiveRecorder,
-    LiveSource,
-    StreamLayout,
-    StreamLost,
-    stream_recording,
-)
+from ema_rig.ema_bvh.live import LiveBlock, LiveError, StreamLayout, StreamLost
+from ema_rig.ema_bvh.live_inlet import LiveCorrector, LiveRecorder, LiveSource
+from ema_rig.ema_bvh.live_outlet import stream_recording
 from ema_rig.ema_bvh.readers import read_recording
 
 

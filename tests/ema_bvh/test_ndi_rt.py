@@ -17,7 +17,8 @@ import uuid
 import numpy as np
 import pytest
 
-from ema_rig.ema_bvh.live import LiveBlock, LiveError, LiveSource
+from ema_rig.ema_bvh.live import LiveBlock, LiveError
+from ema_rig.ema_bvh.live_inlet import LiveSource
 from ema_rig.ema_bvh.ndi import read_ndi_tsv
 from ema_rig.ema_bvh.ndi_rt import (
     HEADER,

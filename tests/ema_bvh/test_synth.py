@@ -12,12 +12,11 @@ from ema_rig.ema_bvh.synth import (
     COILS,
     GroundTruth,
     SyntheticSpeaker,
-    synthetic_audio,
     synthetic_ground_truth,
     synthetic_recording,
     synthetic_speaker,
-    write_wav,
 )
+from ema_rig.ema_bvh.synth_audio import synthetic_audio, write_wav
 
 REFS = ("ref", "nose", "head_left", "head_right")
 

@@ -27,7 +27,7 @@ def live(bpy, installed_extension, lsl_loopback):
 
 @pytest.fixture
 def outlet(shared_data):
-    from ema_rig.ema_bvh.live import replaying
+    from ema_rig.ema_bvh.live_outlet import replaying
     from ema_rig.ema_bvh.readers import read_recording
 
     rec = read_recording(shared_data / "ag501/0021.pos").frames(slice(0, 1500))

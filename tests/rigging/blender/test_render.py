@@ -18,7 +18,8 @@ import pytest
 
 from ema_rig.ema_bvh import write_est
 from ema_rig.ema_bvh.labels import Label
-from ema_rig.ema_bvh.synth import synthetic_recording, synthetic_speaker, write_wav
+from ema_rig.ema_bvh.synth import synthetic_recording, synthetic_speaker
+from ema_rig.ema_bvh.synth_audio import write_wav
 from ema_rig.rigging import cli
 from ema_rig.rigging.cli import batch
 from ema_rig.rigging.cli.render import (
@@ -387,7 +388,7 @@ def test_cli_single_input_error_is_one_line(bpy, tmp_path, capsys):
 
 
 def test_synthetic_speaker_end_to_end(bpy, tmp_path):
-    from ema_rig.ema_bvh.synth import synthetic_audio
+    from ema_rig.ema_bvh.synth_audio import synthetic_audio
     from ema_rig.rigging.blender.render_scene import render_recording
 
     rec, truth = synthetic_speaker(duration_s=0.8)

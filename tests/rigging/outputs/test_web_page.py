@@ -23,7 +23,8 @@ import numpy as np
 import pytest
 
 from ema_rig.ema_bvh.labels import Label
-from ema_rig.ema_bvh.synth import synthetic_audio, synthetic_speaker, write_wav
+from ema_rig.ema_bvh.synth import synthetic_speaker
+from ema_rig.ema_bvh.synth_audio import synthetic_audio, write_wav
 from ema_rig.rigging.outputs.web_page import VIEWER_JS, check_html_path, write_page
 
 FPS = 25
