@@ -2,7 +2,8 @@
 
 Run: ``python benchmarks/bench_import.py [--coils 10] [--frames 20000]``.  Both
 paths run in one process on the same file, each on a fresh empty scene; ours
-includes parsing the text.  Target: ours at least 20× faster.  Memory of ours
+includes parsing the text; ``--repeat`` runs of each, interleaved, min and
+median reported, with the ratio run by run.  Target: ours at least 20× faster.  Memory of ours
 (``--memory`` skips Blender's importer): the Python-side peak by tracemalloc and
 the growth of the process's peak RSS (``resource.getrusage``, which also counts
 Blender's own key storage), each against the size of the keyed data (every
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import resource
+import statistics
 import tempfile
 import time
 import tracemalloc
@@ -85,6 +87,7 @@ def main() -> None:
     parser.add_argument("--coils", type=int, default=10)
     parser.add_argument("--frames", type=int, default=20000)
     parser.add_argument("--memory", action="store_true", help="only ours, with tracemalloc and RSS")
+    parser.add_argument("--repeat", type=int, default=3, help="runs of each path (min and median reported)")
     args = parser.parse_args()
 
     import bpy
@@ -101,30 +104,39 @@ def main() -> None:
         if args.memory:
             memory(path, args.frames, read_bvh, add_recording)
             return
-        bpy.ops.wm.read_homefile(use_empty=True)
-        t0 = time.perf_counter()
-        bpy.ops.import_anim.bvh(filepath=str(path), target="ARMATURE", global_scale=0.001,
-                                use_fps_scale=False, update_scene_fps=False)
-        blender_s = time.perf_counter() - t0
+        blender, parse, add, ours = [], [], [], []
+        for _ in range(args.repeat):  # interleaved, so both see the same load of a shared machine
+            bpy.ops.wm.read_homefile(use_empty=True)
+            t0 = time.perf_counter()
+            bpy.ops.import_anim.bvh(filepath=str(path), target="ARMATURE", global_scale=0.001,
+                                    use_fps_scale=False, update_scene_fps=False)
+            blender.append(time.perf_counter() - t0)
 
-        bpy.ops.wm.read_homefile(use_empty=True)
-        t0 = time.perf_counter()
-        parsed = read_bvh(path)
-        t1 = time.perf_counter()
-        add_recording(parsed, name="bench")
-        t2 = time.perf_counter()
-        bpy.context.scene.frame_set(1 + args.frames // 2)
+            bpy.ops.wm.read_homefile(use_empty=True)
+            t0 = time.perf_counter()
+            parsed = read_bvh(path)
+            t1 = time.perf_counter()
+            add_recording(parsed, name="bench")
+            t2 = time.perf_counter()
+            bpy.context.scene.frame_set(1 + args.frames // 2)
+            del parsed
+            parse.append(t1 - t0)
+            add.append(t2 - t1)
+            ours.append(t2 - t0)
 
-    parse_s, add_s = t1 - t0, t2 - t1
-    ours_s = parse_s + add_s
-    print(f"BVH: {args.coils} coils x {args.frames} frames, {size_mb:.1f} MB")
-    print(f"{'path':44s} {'seconds':>8s}")
-    print(f"{'import_anim.bvh (ARMATURE, use_fps_scale off)':44s} {blender_s:8.3f}")
-    print(f"{'read_bvh (parse)':44s} {parse_s:8.3f}")
-    print(f"{'add_recording (F-curves via foreach_set)':44s} {add_s:8.3f}")
-    print(f"{'read_bvh + add_recording':44s} {ours_s:8.3f}")
-    print(f"ratio import_anim.bvh / ours: {blender_s / ours_s:.1f}x (target >= 20x); "
-          f"vs add_recording alone: {blender_s / add_s:.1f}x")
+    def row(label: str, secs: list[float]) -> str:
+        return f"{label:44s} {min(secs):8.3f} {statistics.median(secs):8.3f}"
+
+    print(f"BVH: {args.coils} coils x {args.frames} frames, {size_mb:.1f} MB; {args.repeat} runs")
+    print(f"{'path':44s} {'min s':>8s} {'median s':>8s}")
+    print(row("import_anim.bvh (ARMATURE, use_fps_scale off)", blender))
+    print(row("read_bvh (parse)", parse))
+    print(row("add_recording (F-curves via foreach_set)", add))
+    print(row("read_bvh + add_recording", ours))
+    ratios = [b / o for b, o in zip(blender, ours, strict=True)]
+    print(f"ratio import_anim.bvh / ours, run by run: min {min(ratios):.1f}x, median "
+          f"{statistics.median(ratios):.1f}x (target >= 20x); of the minima {min(blender) / min(ours):.1f}x; "
+          f"vs add_recording alone {min(blender) / min(add):.1f}x")
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ animation goes through :func:`new_channels`, :func:`object_fcurves` and
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import bpy
@@ -18,7 +19,7 @@ import numpy as np
 from ..geometry import keys
 
 __all__ = ["LINEAR", "evaluated_vertices", "fcurve_keys", "goto_frame", "has_slotted_actions", "new_channels",
-           "object_fcurves", "write_fcurve"]
+           "object_fcurves", "write_fcurve", "write_fcurves"]
 
 LINEAR = keys.INTERPOLATION["LINEAR"]
 _JITTER = keys.KEY_TYPE["JITTER"]
@@ -95,23 +96,45 @@ def write_fcurve(channels: Any, data_path: str, index: int, frames: np.ndarray, 
                  interpolation: int = LINEAR, held: np.ndarray | None = None, group: str = "") -> Any:
     """One F-curve written in bulk: keys at ``frames`` with ``values``; ``held`` keys are typed JITTER.
 
-    Keys are sorted and linear, so instead of ``fc.update()`` (most of the
-    write time) the handles are put on the keys: nothing for Blender to
-    recompute, and the Graph Editor frames the curve correctly.  Enum arrays
-    are passed as uint8, Blender's internal char storage (the raw fast path).
+    See :func:`write_fcurves`, which writes several curves on the same frames.
     """
-    fc = channels.fcurves.new(data_path, index=index, group_name=group)
-    points = fc.keyframe_points
+    return write_fcurves(channels, data_path, frames, np.asarray(values)[:, None], indices=(index,),
+                         interpolation=interpolation, held=held, group=group)[0]
+
+
+def write_fcurves(channels: Any, data_path: str, frames: np.ndarray, values: np.ndarray, *,
+                  indices: Sequence[int] | None = None, interpolation: int = LINEAR,
+                  held: np.ndarray | None = None, group: str = "", scale: float | None = None) -> list[Any]:
+    """F-curves ``data_path[indices[j]]`` keyed at ``frames`` with the columns ``values[:, j]`` (× ``scale``).
+
+    Two writes per curve: ``co_ui`` sets each key and moves its handles by as much,
+    and fresh keys are all zero, so the handles land on the key (sorted linear keys:
+    nothing for ``fc.update()`` to recompute, and the Graph Editor frames the curve
+    correctly) at a third of the cost of writing ``co`` and both handles; then the
+    interpolation as uint8, Blender's internal char storage (the raw fast path).
+    ``held`` keys are typed JITTER.  The interleaved (frame, value) buffer is filled
+    one column at a time, the frames once.
+    """
     n = len(frames)
-    points.add(n)
-    co = keys.key_coordinates(frames, values)
-    points.foreach_set("co", co)
-    points.foreach_set("handle_left", co)
-    points.foreach_set("handle_right", co)
-    points.foreach_set("interpolation", np.full(n, interpolation, dtype=np.uint8))
-    if held is not None and held.any():
-        points.foreach_set("type", np.where(held, _JITTER, 0).astype(np.uint8))
-    return fc
+    values = np.asarray(values)
+    indices = range(values.shape[1]) if indices is None else indices
+    co = np.empty((n, 2), dtype=np.float32)
+    co[:, 0] = frames
+    flat = co.reshape(-1)
+    ipo = np.full(n, interpolation, dtype=np.uint8)
+    types = np.where(held, _JITTER, 0).astype(np.uint8) if held is not None and held.any() else None
+    out = []
+    for j, index in enumerate(indices):
+        fc = channels.fcurves.new(data_path, index=index, group_name=group)
+        points = fc.keyframe_points
+        points.add(n)
+        co[:, 1] = values[:, j] if scale is None else values[:, j] * scale
+        points.foreach_set("co_ui", flat)
+        points.foreach_set("interpolation", ipo)
+        if types is not None:
+            points.foreach_set("type", types)
+        out.append(fc)
+    return out
 
 
 def fcurve_keys(ob: bpy.types.Object, data_path: str, index: int = 0) -> np.ndarray | None:

@@ -26,7 +26,7 @@ import numpy as np
 
 from ...ema_bvh.recording import Recording
 from ..geometry import keys
-from .anim import new_channels, object_fcurves, write_fcurve
+from .anim import new_channels, object_fcurves, write_fcurve, write_fcurves
 
 __all__ = [
     "ARROW_SIZE_MM",
@@ -171,12 +171,20 @@ def _rename_clean(collection: bpy.types.Collection, name: str, action: bpy.types
 
 # ----------------------------------------------------------------- add_recording
 def _key_values(rec: Recording, scale: float) -> tuple[np.ndarray, np.ndarray | None]:
-    """Positions (Blender units) and swing quaternions per sample and coil, invalid samples held."""
-    positions = keys.hold_invalid(rec.positions, rec.valid) * scale
+    """Positions (Blender units) and swing quaternions per sample and coil, invalid samples held.
+
+    When every sample is valid there is nothing to hold: the recording's own arrays
+    go in (the same values, without hold_invalid's gathered copy).
+    """
+    all_valid = bool(rec.valid.all())
+    positions = (rec.positions if all_valid else keys.hold_invalid(rec.positions, rec.valid)) * scale
     quats = None
     if rec.orientations is not None:
-        axes = keys.hold_invalid(rec.orientations, rec.valid)
-        axes[:, keys.never_valid(rec.valid)] = (0.0, 0.0, 1.0)
+        if all_valid:
+            axes = rec.orientations
+        else:
+            axes = keys.hold_invalid(rec.orientations, rec.valid)
+            axes[:, keys.never_valid(rec.valid)] = (0.0, 0.0, 1.0)
         quats = keys.swing_quaternions(axes)
     return positions, quats
 
@@ -189,12 +197,11 @@ def _key_coil(ob: bpy.types.Object, c: int, coil: str, rec: Recording, positions
     held = ~rec.valid[:, c]
     bag = new_channels(ob, action, f"EMA {coil}")
     group = f"EMA {coil}"
-    for i in range(3):
-        write_fcurve(bag, "location", i, frames, positions[:, c, i], held=held, group=group)
+    write_fcurves(bag, "location", frames, positions[:, c], held=held, group=group)
     if quats is not None:
         ob.rotation_quaternion = quats[0, c]
-        for i in range(3):  # z stays 0 for a swing away from +Z
-            write_fcurve(bag, "rotation_quaternion", i, frames, quats[:, c, i], held=held, group=group)
+        # z stays 0 for a swing away from +Z
+        write_fcurves(bag, "rotation_quaternion", frames, quats[:, c, :3], held=held, group=group)
     steps = keys.change_points(rec.valid[:, c])
     write_fcurve(bag, f'["{VALID_PROP}"]', 0, frames[steps], rec.valid[steps, c].astype(np.float64),
                  interpolation=_CONSTANT, group=group)

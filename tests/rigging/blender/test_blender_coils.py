@@ -39,13 +39,16 @@ def _at_sample(bpy, rec: Recording, k: int, frame_start: int = 1) -> None:
     bpy.context.scene.frame_set(int(np.floor(f)), subframe=float(f - np.floor(f)))
 
 
+_FLOAT_ATTRS = ("co", "handle_left", "handle_right")
+
+
 def _keys(ob, data_path: str, index: int, attr: str = "co", width: int = 2):
     from bpy_extras import anim_utils
 
     anim = ob.animation_data
     bag = anim_utils.action_get_channelbag_for_slot(anim.action, anim.action_slot)
     fc = bag.fcurves.find(data_path, index=index)
-    out = np.zeros(len(fc.keyframe_points) * width, np.float32 if attr == "co" else np.int32)
+    out = np.zeros(len(fc.keyframe_points) * width, np.float32 if attr in _FLOAT_ATTRS else np.int32)
     fc.keyframe_points.foreach_get(attr, out)
     return out.reshape(-1, width) if width > 1 else out
 
@@ -100,6 +103,21 @@ def test_keys_sit_at_sample_times_and_reproduce_positions(bpy, coils, fps, fps_b
         np.testing.assert_allclose(z_axis / np.linalg.norm(z_axis), rec.orientations[k, 0], atol=1e-4)
 
 
+def test_handles_sit_on_their_keys_for_every_curve(bpy, coils):
+    """Linear keys with both handles on the key: nothing for fc.update() to redo, Graph Editor framing right."""
+    rec = _recording()
+    coll = coils.add_recording(rec, name="utt")
+    for ob in coils.find_coils(coll).values():
+        if ob.get("ema_never_valid"):
+            continue
+        for path, index in [("location", i) for i in range(3)] + [("rotation_quaternion", i) for i in range(3)]:
+            co = _keys(ob, path, index)
+            assert len(co) == rec.n_frames
+            np.testing.assert_array_equal(_keys(ob, path, index, "handle_left"), co)
+            np.testing.assert_array_equal(_keys(ob, path, index, "handle_right"), co)
+            assert (_keys(ob, path, index, "interpolation", 1) == 1).all()
+
+
 def test_invalid_samples_are_held_marked_and_never_nan(bpy, coils):
     rec = _recording()
     coll = coils.add_recording(rec, name="utt")
@@ -138,15 +156,15 @@ def test_reimport_replaces_and_failure_leaves_scene_unchanged(bpy, coils, monkey
     del first
 
     calls = {"n": 0}
-    real = coils.write_fcurve
+    real = coils.write_fcurves
 
-    def failing(*args, **kwargs):
+    def failing(*args, **kwargs):  # fails in the second coil, after the first is keyed
         calls["n"] += 1
-        if calls["n"] == 8:
+        if calls["n"] == 3:
             raise RuntimeError("simulated failure")
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(coils, "write_fcurve", failing)
+    monkeypatch.setattr(coils, "write_fcurves", failing)
     with pytest.raises(RuntimeError, match="simulated"):
         coils.add_recording(rec, name="utt")
     assert len(bpy.data.objects) == n_objects and len(bpy.data.actions) == n_actions
