@@ -21,6 +21,7 @@ import warnings
 import numpy as np
 
 from ._files import read_input
+from ._fixed_rows import fixed_rows
 from ._scan import line_at, token_offset
 from .bvh_write import unique_names
 from .errors import EmaFormatError
@@ -397,6 +398,9 @@ def _motion(path, tok: _Tokens, n_cols: int) -> tuple[np.ndarray, float]:
     end = _TOKEN.match(data, off).end()
     body = data[end:]
     first_line = line_at(data, end)
+    values = fixed_rows(body, frames, n_cols)  # write_bvh's layout, about twice as fast; else None
+    if values is not None:
+        return values, frame_time
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
