@@ -381,13 +381,19 @@ class _Columns:
         self.flat = np.maximum(columns, 0).ravel()
         self.missing = columns < 0 if (columns < 0).any() else None
 
-    def copy_into(self, out: np.ndarray, lo: int, hi: int) -> None:
+    def copy_into(self, out: np.ndarray, lo: int, hi: int, factor: np.ndarray | None = None) -> None:
+        """``out`` = the block's columns (× ``factor``: fused into the converting copy on the strided view)."""
         if self.view is not None:
-            out[...] = self.view[lo:hi]
+            if factor is None:
+                out[...] = self.view[lo:hi]
+            else:  # float32 -> float64 is exact, so this is the copy then the product, in one pass
+                np.multiply(self.view[lo:hi], factor, out=out)
             return
         out[...] = self.values[lo:hi].take(self.flat, axis=1).reshape(out.shape)
         if self.missing is not None:
             out[:, self.missing] = self.fill
+        if factor is not None:
+            out *= factor
 
 
 def _unit_rows(v: np.ndarray) -> np.ndarray:
@@ -434,15 +440,11 @@ def _gather_blocks(values: np.ndarray, pos_cols: np.ndarray, factor: np.ndarray,
     for lo in range(0, n_frames, step):
         hi = min(lo + step, n_frames)
         p = positions[lo:hi]
-        pos.copy_into(p, lo, hi)
-        if factor is not None:
-            p *= factor
+        pos.copy_into(p, lo, hi, factor)
         ok = finite_rows(p)
         if ori is not None:
             o = orientations[lo:hi]
-            ori.copy_into(o, lo, hi)
-            if flip:
-                o *= sign
+            ori.copy_into(o, lo, hi, sign if flip else None)
             if by_angles.size:
                 block = values[lo:hi]
                 axes_ = phi_theta_to_axis(block[:, angle_cols[by_angles, 0]], block[:, angle_cols[by_angles, 1]])
