@@ -54,7 +54,7 @@ def write_bvh_file(rec: Recording, path: Path) -> None:
 
 def keyed_bytes(collection) -> int:
     """Bytes of keyed data under ``collection``: per keyframe co, handle_left, handle_right (2 float32 each)."""
-    from ema_rig.rigging.blender_anim import object_fcurves
+    from ema_rig.rigging.blender.anim import object_fcurves
 
     n = 0
     for ob in collection.objects:
