@@ -12,7 +12,8 @@ from .ag500_model import forward_amplitudes
 from .bvh import BvhWriteReport, read_bvh, write_bvh
 from .carstens import Amplitudes, read_amplitudes, read_carstens_text, read_pos, write_pos
 from .errors import EmaFormatError
-from .est import EstTrack, read_est, read_est_track, write_est
+from .est import EstTrack, read_est, read_est_track
+from .est_write import write_est
 from .layouts import Layout, est_to_recording
 from .ndi import read_ndi_tsv
 from .processing import fill_gaps, head_correct, lowpass, process, resample

@@ -11,7 +11,6 @@ else +Y as Blender does).  Bad input raises only :class:`EmaFormatError`.
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import math
 import os
@@ -22,7 +21,8 @@ import numpy as np
 
 from ._files import read_input
 from ._fixed_rows import fixed_rows
-from ._scan import line_at, token_offset
+from ._scan import line_at
+from .bvh_syntax import INTEGER, NUMBER, Channels, Node, Tokens, column_index, parse_hierarchy, show_token
 from .bvh_write import unique_names
 from .errors import EmaFormatError, SettingsError
 from .orientation import BVH_TO_CANONICAL, apply_euler, euler_matrices
@@ -31,288 +31,14 @@ from .recording import Recording
 __all__ = ["read_bvh"]
 
 _TOKEN = re.compile(rb"\S+")
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf|infinity)", re.I | re.A)
-_INTEGER = re.compile(r"[0-9]{1,18}")
 _DEG_PER_RAD = 180.0 / math.pi
 
 
-_CHANNEL_KINDS = {f"{ax}{kind}".encode(): (kind, "xyz".index(ax)) for ax in "xyz"
-                  for kind in ("position", "rotation")}
-_SPACE = frozenset(b" \t\r\n\f\v")
-_SMALL_COUNTS = {str(n).encode(): n for n in range(7)}
-_NUMBER_B = re.compile(_NUMBER.pattern.encode(), re.I | re.A)
-_MAX_NAME_PARTS = 64
 #: a file may expand to at most this many bytes of arrays per byte of file (plus _MEMORY_FLOOR)
 _MEMORY_FACTOR, _MEMORY_FLOOR = 32, 256 << 20
 
 
-@dataclasses.dataclass(frozen=True)
-class _Channels:
-    """One distinct CHANNELS declaration, shared by every node that declares the same names."""
-
-    names: list[str]  # as written in the file
-    kinds: tuple[tuple[str, int], ...]  # ('position'|'rotation', axis 0/1/2) per channel
-    positions: tuple[tuple[int, int], ...]  # (axis, channel index) of the position channels
-    rotations: tuple[int, ...]  # channel indices of the rotation channels, in file order
-    order: str  # rotation channel letters, e.g. "ZYX"
-
-
-_NO_CHANNELS = _Channels([], (), (), (), "")
-
-
-@dataclasses.dataclass(slots=True)
-class _Node:
-    name: str
-    parent: int | None
-    depth: int
-    token: int  # index of the ROOT/JOINT keyword among the header tokens
-    offset: tuple[float, float, float] | None = None
-    spec: _Channels | None = None  # None: no CHANNELS line
-    first_col: int = 0
-    end_site: tuple[float, float, float] | None = None
-    children: list[int] = dataclasses.field(default_factory=list)
-
-    @property
-    def channels(self) -> list[str] | None:
-        return None if self.spec is None else self.spec.names
-
-    @property
-    def kinds(self) -> tuple[tuple[str, int], ...]:
-        return () if self.spec is None else self.spec.kinds
-
-    @property
-    def rotates(self) -> bool:
-        """Whether the node has rotation channels."""
-        return self.spec is not None and bool(self.spec.rotations)
-
-    @property
-    def rotation_columns(self) -> list[int]:
-        return [] if self.spec is None else [self.first_col + k for k in self.spec.rotations]
-
-    @property
-    def rotation_order(self) -> str:
-        return "" if self.spec is None else self.spec.order
-
-
-class _Tokens:
-    """The hierarchy's whitespace tokens (one ``bytes.split``); offsets and lines only for errors."""
-
-    def __init__(self, path: str | os.PathLike, data: bytes) -> None:
-        self.path, self.data = path, data
-        self.motion = _find_motion(data)
-        self.tokens = data[:self.motion].split()
-        self.k = 0  # index of the next token
-        self.channel_specs: dict[tuple[bytes, ...], _Channels] = {}
-
-    def error_at(self, offset: int, message: str) -> EmaFormatError:
-        return EmaFormatError(self.path, message, line=line_at(self.data, offset), offset=offset)
-
-    def error(self, k: int, message: str) -> EmaFormatError:
-        """An error at header token ``k``."""
-        return self.error_at(token_offset(self.data, k), message)
-
-    def next(self, expected: str) -> bytes:
-        try:
-            word = self.tokens[self.k]
-        except IndexError:
-            if self.motion is not None:
-                raise self.error_at(self.motion, f"expected {expected}, found 'MOTION'") from None
-            raise self.error_at(len(self.data), f"unexpected end of file, expected {expected}") from None
-        self.k += 1
-        return word
-
-    def number(self, what: str, integer: bool = False) -> float:
-        tok = self.next(what)
-        if integer:
-            if not _INTEGER.fullmatch(tok.decode("latin-1")):
-                raise self.error(self.k - 1, f"expected {what} (a non-negative integer), found {_show(tok)}")
-            return int(tok)
-        if not _NUMBER_B.fullmatch(tok):
-            raise self.error(self.k - 1, f"expected {what} (a number), found {_show(tok)}")
-        value = float(tok)
-        if not math.isfinite(value):
-            raise self.error(self.k - 1, f"{what} must be finite, found {_show(tok)}")
-        return value
-
-    def vector(self, what: str) -> tuple[float, float, float]:
-        k = self.k
-        x, y, z = self.tokens[k:k + 3] if k + 3 <= len(self.tokens) else (b"", b"", b"")
-        if _NUMBER_B.fullmatch(x) and _NUMBER_B.fullmatch(y) and _NUMBER_B.fullmatch(z):
-            v = (float(x), float(y), float(z))
-            if math.isfinite(v[0] + v[1] + v[2]):
-                self.k = k + 3
-                return v
-        # the slow way, for the error message
-        return (self.number(f"{what} x"), self.number(f"{what} y"), self.number(f"{what} z"))
-
-
-def _find_motion(data: bytes, chunk: int = 1 << 20) -> int | None:
-    """Offset of the first token MOTION (any case), or None; looks at 1 MB at a time (it is near the start)."""
-    for lo in range(0, len(data), chunk):
-        upper = data[lo:lo + chunk + 5].upper()  # 5 bytes of overlap: a word cut at the chunk's end
-        at = upper.find(b"MOTION")
-        while at >= 0:
-            start, end = lo + at, lo + at + 6
-            if (start == 0 or data[start - 1] in _SPACE) and (end == len(data) or data[end] in _SPACE):
-                return start
-            at = upper.find(b"MOTION", at + 1)
-    return None
-
-
-def _index(idx: list[int]) -> slice | list[int]:
-    """``idx`` (increasing) as a slice when it is a run of consecutive integers (cheaper than fancy indexing)."""
-    if idx and idx[-1] - idx[0] == len(idx) - 1:
-        return slice(idx[0], idx[-1] + 1)
-    return idx
-
-
-def _show(tok: bytes) -> str:
-    """A token for an error message (at most 40 characters)."""
-    return repr(_text(tok[:40]))
-
-
-def _text(tok: bytes) -> str:
-    try:
-        return tok.decode("utf-8")
-    except UnicodeDecodeError:
-        return tok.decode("latin-1")
-
-
-def _parse_hierarchy(tok: _Tokens) -> tuple[list[_Node], int]:
-    """Nodes in declaration order (parents before children) and the total number of motion columns."""
-    word = tok.next("HIERARCHY")
-    if word.upper() != b"HIERARCHY":
-        raise tok.error(0, f"expected HIERARCHY at the start of a BVH file, found {_show(word)}")
-    nodes: list[_Node] = []
-    stack: list[int] = []
-    n_cols = 0
-
-    tokens = tok.tokens
-
-    def open_node(parent: int | None, keyword: int) -> None:
-        k = tok.k
-        if k + 1 < len(tokens) and tokens[k + 1] == b"{" and tokens[k] not in (b"{", b"}"):  # one-word name
-            tok.k = k + 2
-            nodes.append(_Node(_text(tokens[k]), parent, len(stack), keyword))
-            if parent is not None:
-                nodes[parent].children.append(len(nodes) - 1)
-            stack.append(len(nodes) - 1)
-            return
-        parts = []
-        while True:
-            word = tok.next("a node name and '{'")
-            if word == b"{":
-                break
-            if word == b"}" or len(parts) >= _MAX_NAME_PARTS:
-                raise tok.error(tok.k - 1, "expected '{' after the node name")
-            parts.append(_text(word))
-        if not parts:
-            raise tok.error(keyword, "node without a name")
-        nodes.append(_Node("_".join(parts), parent, len(stack), keyword))
-        if parent is not None:
-            nodes[parent].children.append(len(nodes) - 1)
-        stack.append(len(nodes) - 1)
-
-    while True:
-        at = tok.k
-        if at < len(tokens):
-            word = tokens[at]
-            tok.k = at + 1
-        elif not stack and tok.motion is not None:
-            if not nodes:
-                raise tok.error_at(tok.motion, "MOTION before any ROOT")
-            return nodes, n_cols
-        else:
-            word = tok.next("ROOT, JOINT, OFFSET, CHANNELS, End Site, '}' or MOTION")
-        key = word.upper()
-        if not stack:
-            if key != b"ROOT":
-                raise tok.error(at, f"expected ROOT or MOTION, found {_show(word)}")
-            open_node(None, at)
-            continue
-        node = nodes[stack[-1]]
-        if key == b"OFFSET":
-            if node.offset is not None:
-                raise tok.error(at, f"second OFFSET in node {node.name!r}")
-            node.offset = tok.vector("OFFSET")
-        elif key == b"CHANNELS":
-            if node.spec is not None:
-                raise tok.error(at, f"second CHANNELS in node {node.name!r}")
-            n_cols += _parse_channels(tok, node, at, n_cols)
-        elif key == b"JOINT":
-            open_node(stack[-1], at)
-        elif key == b"END":
-            _parse_end_site(tok, node, at)
-        elif word == b"}":
-            if node.offset is None:
-                raise tok.error(at, f"node {node.name!r} has no OFFSET")
-            stack.pop()
-        else:
-            raise tok.error(at, f"unexpected {_show(word)} in node {node.name!r}")
-
-
-def _parse_channels(tok: _Tokens, node: _Node, at: int, first_col: int) -> int:
-    """``CHANNELS n name…`` of ``node`` (the keyword is token ``at``); returns n."""
-    k = tok.k
-    count = _SMALL_COUNTS.get(tok.tokens[k]) if k < len(tok.tokens) else None
-    if count is not None and k + 1 + count <= len(tok.tokens):
-        names = tuple(tok.tokens[k + 1:k + 1 + count])
-        tok.k = k + 1 + count
-    else:
-        count = tok.number("the channel count", integer=True)
-        if count > 6:
-            raise tok.error(at, f"CHANNELS {count}: at most 6 channels are allowed")
-        names = tuple(tok.next("a channel name") for _ in range(count))
-    spec = tok.channel_specs.get(names)
-    if spec is None:
-        spec = tok.channel_specs[names] = _channel_spec(tok, names, at, node.name)
-    node.spec, node.first_col = spec, first_col
-    return count
-
-
-def _channel_spec(tok: _Tokens, names: tuple[bytes, ...], at: int, node: str) -> _Channels:
-    """Check a CHANNELS declaration (the keyword is token ``at``; the names end at the current token)."""
-    kinds = []
-    for j, name in enumerate(names):
-        kind = _CHANNEL_KINDS.get(name.lower())
-        if kind is None:
-            raise tok.error(tok.k - len(names) + j,
-                            f"unknown channel {_show(name)} (expected X/Y/Z position/rotation)")
-        kinds.append(kind)
-    if len(set(kinds)) != len(kinds):
-        raise tok.error(at, f"repeated channel in node {node!r}")
-    rotations = tuple(k for k, (kind, _) in enumerate(kinds) if kind == "rotation")
-    if len(rotations) not in (0, 3):
-        raise tok.error(at, f"node {node!r} has {len(rotations)} rotation channels; BVH needs 0 or 3")
-    return _Channels(names=[n.decode("ascii") for n in names], kinds=tuple(kinds),
-                     positions=tuple((ax, k) for k, (kind, ax) in enumerate(kinds) if kind == "position"),
-                     rotations=rotations, order="".join("XYZ"[kinds[k][1]] for k in rotations))
-
-
-def _parse_end_site(tok: _Tokens, node: _Node, at: int) -> None:
-    """``End Site { OFFSET x y z }`` of ``node`` (``End`` is token ``at``)."""
-    k = tok.k
-    site, brace, offset, x, y, z, close = tok.tokens[k:k + 7] if k + 7 <= len(tok.tokens) else (b"",) * 7
-    if (site.upper() == b"SITE" and brace == b"{" and offset.upper() == b"OFFSET" and close == b"}"
-            and node.end_site is None and _NUMBER_B.fullmatch(x) and _NUMBER_B.fullmatch(y)
-            and _NUMBER_B.fullmatch(z)):
-        v = (float(x), float(y), float(z))
-        if math.isfinite(v[0] + v[1] + v[2]):
-            node.end_site, tok.k = v, k + 7
-            return
-    word = tok.next("Site")
-    if word.upper() != b"SITE":
-        raise tok.error(tok.k - 1, f"expected 'End Site', found 'End {_text(word[:40])}'")
-    if node.end_site is not None:
-        raise tok.error(at, f"second End Site in node {node.name!r}")
-    for expected in (b"{", b"OFFSET"):
-        word = tok.next(f"{expected.decode()!r} in End Site")
-        if word.upper() != expected:
-            raise tok.error(tok.k - 1, f"expected {expected.decode()!r} in End Site, found {_show(word)}")
-    node.end_site = tok.vector("End Site OFFSET")
-    word = tok.next("'}' closing End Site")
-    if word != b"}":
-        raise tok.error(tok.k - 1, f"expected '}}' closing End Site, found {_show(word)}")
+_NO_CHANNELS = Channels([], (), (), (), "")
 
 
 def _diagnose(path, body: bytes, first_line: int, n_cols: int, frames: int, frames_line: int, why: str):
@@ -335,7 +61,7 @@ def _diagnose(path, body: bytes, first_line: int, n_cols: int, frames: int, fram
                                        f"declares {n_cols} channels", line=line)
         for j, t in enumerate(tokens):
             text = t.decode("latin-1")
-            if not _NUMBER.fullmatch(text):
+            if not NUMBER.fullmatch(text):
                 raise EmaFormatError(path, f"motion row {rows}, value {j + 1}: not a number: {text[:40]!r}",
                                      line=line)
     if rows < frames:
@@ -346,7 +72,7 @@ def _diagnose(path, body: bytes, first_line: int, n_cols: int, frames: int, fram
     raise EmaFormatError(path, f"could not parse the motion data: {why}", line=first_line)
 
 
-def _rest_directions(nodes: list[_Node]) -> np.ndarray:
+def _rest_directions(nodes: list[Node]) -> np.ndarray:
     """``(N, 3)`` unit rest direction per node: End Site, else the mean child offset, else +Y."""
     rest = np.zeros((len(nodes), 3))
     for i, node in enumerate(nodes):
@@ -359,7 +85,7 @@ def _rest_directions(nodes: list[_Node]) -> np.ndarray:
         return np.where(length > 0, rest / length, np.array([0.0, 1.0, 0.0]))
 
 
-def _motion(path, tok: _Tokens, n_cols: int) -> tuple[np.ndarray, float]:
+def _motion(path, tok: Tokens, n_cols: int) -> tuple[np.ndarray, float]:
     """``Frames: n`` and ``Frame Time: t`` after MOTION, then the motion rows as ``(n, n_cols)``."""
     data = tok.data
     words = _TOKEN.finditer(data, tok.motion)
@@ -374,22 +100,22 @@ def _motion(path, tok: _Tokens, n_cols: int) -> tuple[np.ndarray, float]:
     def number(what: str, integer: bool) -> tuple[float, int]:
         word, off = take(what)
         text = word.decode("latin-1")
-        if integer and _INTEGER.fullmatch(text):
+        if integer and INTEGER.fullmatch(text):
             return int(text), off
-        if not integer and _NUMBER.fullmatch(text) and math.isfinite(float(text)):
+        if not integer and NUMBER.fullmatch(text) and math.isfinite(float(text)):
             return float(text), off
         kind = "a non-negative integer" if integer else "a finite number"
-        raise tok.error_at(off, f"expected {what} ({kind}), found {_show(word)}")
+        raise tok.error_at(off, f"expected {what} ({kind}), found {show_token(word)}")
 
     word, off = take("Frames:")
     if word.lower() != b"frames:":
-        raise tok.error_at(off, f"expected 'Frames:' after MOTION, found {_show(word)}")
+        raise tok.error_at(off, f"expected 'Frames:' after MOTION, found {show_token(word)}")
     frames_line = line_at(data, off)
     frames, _ = number("the frame count", integer=True)
     for expected in (b"frame", b"time:"):
         word, off = take("'Frame Time:'")
         if word.lower() != expected:
-            raise tok.error_at(off, f"expected 'Frame Time:', found {_show(word)}")
+            raise tok.error_at(off, f"expected 'Frame Time:', found {show_token(word)}")
     frame_time, off = number("the frame time in seconds", integer=False)
     if frame_time <= 0:
         raise tok.error_at(off, f"Frame Time must be positive, found {frame_time!r}")
@@ -423,18 +149,18 @@ def _check_expansion(path, n_frames: int, n_nodes: int, file_size: int) -> None:
                              "its motion data moves")
 
 
-def _local_positions(nodes: list[_Node], values: np.ndarray) -> np.ndarray:
+def _local_positions(nodes: list[Node], values: np.ndarray) -> np.ndarray:
     """``(F, N, 3)`` local position per node: the OFFSET, or the position channels (undeclared axes 0)."""
     local = np.empty((values.shape[0], len(nodes), 3))
     local[:] = np.array([n.offset for n in nodes], dtype=np.float64).reshape(len(nodes), 3)
-    groups: dict[int, tuple[_Channels, list[int], list[int]]] = {}  # per CHANNELS line: nodes, first columns
+    groups: dict[int, tuple[Channels, list[int], list[int]]] = {}  # per CHANNELS line: nodes, first columns
     for i, node in enumerate(nodes):
         if node.spec is not None and node.spec.positions:
             group = groups.setdefault(id(node.spec), (node.spec, [], []))
             group[1].append(i)
             group[2].append(node.first_col)
     for spec, idx, first in groups.values():
-        where = _index(idx)
+        where = column_index(idx)
         local[:, where] = 0.0
         first_col = np.array(first)
         for ax, k in spec.positions:
@@ -442,7 +168,7 @@ def _local_positions(nodes: list[_Node], values: np.ndarray) -> np.ndarray:
     return local
 
 
-def _world_rotations(nodes: list[_Node], values: np.ndarray, rotation: str) -> dict[int, np.ndarray]:
+def _world_rotations(nodes: list[Node], values: np.ndarray, rotation: str) -> dict[int, np.ndarray]:
     """``{node: (F, 3, 3)}`` world rotation of every node that some ancestor (or itself) rotates.
 
     Only nodes with children rotate (a leaf's rotation only turns its own axis);
@@ -460,7 +186,7 @@ def _world_rotations(nodes: list[_Node], values: np.ndarray, rotation: str) -> d
     return rots
 
 
-def _world_positions(nodes: list[_Node], local: np.ndarray, rots: dict[int, np.ndarray]) -> np.ndarray:
+def _world_positions(nodes: list[Node], local: np.ndarray, rots: dict[int, np.ndarray]) -> np.ndarray:
     """World positions ``(F, N, 3)``, computed in place of ``local`` level by level from the roots."""
     levels: dict[int, list[int]] = {}
     for i, node in enumerate(nodes):
@@ -470,9 +196,9 @@ def _world_positions(nodes: list[_Node], local: np.ndarray, rots: dict[int, np.n
         plain = [i for i in levels[depth] if nodes[i].parent not in rots and not _at_origin(nodes, nodes[i].parent)]
         parents = [nodes[i].parent for i in plain]
         if plain and parents.count(parents[0]) == len(parents):  # siblings: one parent
-            local[:, _index(plain)] += local[:, parents[0], None]
+            local[:, column_index(plain)] += local[:, parents[0], None]
         elif plain:
-            local[:, _index(plain)] += local[:, parents]
+            local[:, column_index(plain)] += local[:, parents]
         for i in levels[depth]:
             p = nodes[i].parent
             if p in rots:
@@ -489,13 +215,13 @@ def _to_file_axes(v: np.ndarray, axis_map: np.ndarray, scale: float) -> np.ndarr
     return out
 
 
-def _at_origin(nodes: list[_Node], i: int) -> bool:
+def _at_origin(nodes: list[Node], i: int) -> bool:
     """Whether node ``i`` is a channel-less ROOT at the origin (its children need no offsetting)."""
     node = nodes[i]
     return node.parent is None and node.spec is None and node.offset == (0.0, 0.0, 0.0)
 
 
-def _coil_axes(nodes: list[_Node], coils: list[int], values: np.ndarray, rots: dict[int, np.ndarray],
+def _coil_axes(nodes: list[Node], coils: list[int], values: np.ndarray, rots: dict[int, np.ndarray],
                rotation: str) -> tuple[np.ndarray, np.ndarray | None]:
     """``(F, C, 3)`` coil axis per coil (BVH axes) and, in ``"normal"`` mode, the norms of the raw channels.
 
@@ -505,7 +231,7 @@ def _coil_axes(nodes: list[_Node], coils: list[int], values: np.ndarray, rots: d
     rest = _rest_directions(nodes)
     out = np.empty((values.shape[0], len(coils), 3))
     normal, plain = [], []
-    by_spec: dict[int, tuple[_Channels, list[tuple[int, int]]]] = {}  # leaves turned by their own channels
+    by_spec: dict[int, tuple[Channels, list[tuple[int, int]]]] = {}  # leaves turned by their own channels
     for j, i in enumerate(coils):
         node = nodes[i]
         parent_rot = rots.get(node.parent) if node.parent is not None else None
@@ -526,7 +252,7 @@ def _coil_axes(nodes: list[_Node], coils: list[int], values: np.ndarray, rots: d
     for spec, group in by_spec.values():
         js, idx = [j for j, _ in group], [i for _, i in group]
         columns = np.array([nodes[i].first_col for i in idx])[:, None] + np.array(spec.rotations)
-        out[:, _index(js)] = apply_euler(spec.order, values[:, columns], rest[idx])  # angles (F, k, 3)
+        out[:, column_index(js)] = apply_euler(spec.order, values[:, columns], rest[idx])  # angles (F, k, 3)
     if plain:
         out[:, [j for j, _ in plain]] = rest[[i for _, i in plain]]
     norms = None
@@ -561,8 +287,8 @@ def read_bvh(
     if rotation not in ("euler", "normal", "none"):
         raise SettingsError(f"rotation must be 'euler', 'normal' or 'none', got {rotation!r}")
     data = read_input(path)
-    tok = _Tokens(path, data)
-    nodes, n_cols = _parse_hierarchy(tok)
+    tok = Tokens(path, data)
+    nodes, n_cols = parse_hierarchy(tok)
     values, frame_time = _motion(path, tok, n_cols)
     n_frames = values.shape[0]
     _check_expansion(path, n_frames, len(nodes), len(data))
@@ -573,7 +299,7 @@ def read_bvh(
     if not coils:
         raise EmaFormatError(path, "the hierarchy holds no node that could be a coil", line=1)
     axis_map = BVH_TO_CANONICAL if up == "y" else np.eye(3)
-    positions = _to_file_axes(world[:, _index(coils)], axis_map, float(scale))
+    positions = _to_file_axes(world[:, column_index(coils)], axis_map, float(scale))
     del world
     has_rot = any(n.rotates for n in nodes)
     orientations = normal_norms = None

@@ -23,16 +23,14 @@ import numpy as np
 
 from ._files import input_error, input_size
 from ._scan import IS_SPACE, nth_true, token_starts
-from .atomic import atomic_write
-from .errors import EmaFormatError, NoSuchNameError, SettingsError
+from .errors import EmaFormatError
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
 
     from .layouts import Layout
     from .recording import Recording
 
-__all__ = ["EstTrack", "read_est", "read_est_track", "write_est"]
+__all__ = ["EstTrack", "read_est", "read_est_track"]
 
 MAGIC = b"EST_File"
 END = b"EST_Header_End"
@@ -41,13 +39,13 @@ MAX_CHANNELS = 65536  # far above any EMA layout (artk: 86); keeps channel names
 NATIVE = "<" if sys.byteorder == "little" else ">"
 
 _WS = re.compile(rb"[ \t\r\n\f\v]*")
-_TOKEN = re.compile(rb"[^ \t\r\n\f\v]+")
+TOKEN = re.compile(rb"[^ \t\r\n\f\v]+")
 _CHANNEL_KEY = re.compile(r"Channel_(\d+)")
 _UINT = re.compile(r"[0-9]{1,18}")  # 18 digits: beyond any file size, below int-parse limits
 #: bytes a plain number token can hold (digits, sign, point, exponent, nan, inf, infinity)
 _NUMBER_BYTES = b"0123456789+-.eEnNaAiIfFtTyY"
 #: header keys the writers produce themselves (never copied as features)
-_STRUCTURAL = {"DataType", "ByteOrder", "NumFrames", "NumChannels", "NumAuxChannels",
+STRUCTURAL_KEYS = {"DataType", "ByteOrder", "NumFrames", "NumChannels", "NumAuxChannels",
                "EqualSpace", "BreaksPresent"}
 
 
@@ -93,7 +91,7 @@ def _parse_header(head: bytes, path: str) -> tuple[dict[str, str], dict[str, int
     if not head.startswith(MAGIC):
         raise EmaFormatError(path, "not an EST file: expected the magic 'EST_File'", offset=0)
     pos = _WS.match(head, len(MAGIC)).end()
-    m = _TOKEN.match(head, pos)
+    m = TOKEN.match(head, pos)
     ftype = m.group() if m else b""
     if ftype not in (b"Track", b"track"):
         raise EmaFormatError(path, f"EST file type {ftype[:40]!r} is not a track (expected 'Track')", offset=pos)
@@ -102,7 +100,7 @@ def _parse_header(head: bytes, path: str) -> tuple[dict[str, str], dict[str, int
     offsets: dict[str, int] = {}
     while True:
         pos = _WS.match(head, pos).end()
-        m = _TOKEN.match(head, pos)
+        m = TOKEN.match(head, pos)
         if m is None:
             what = (f"no EST_Header_End within the first {MAX_HEADER} bytes" if len(head) > MAX_HEADER
                     else "end of file before EST_Header_End")
@@ -320,7 +318,7 @@ def _parse_tokens(body: bytes, path: str, n_lines: int, stride: int, expected: i
                   has_breaks: bool) -> np.ndarray:
     """Token by token (break-flag tokens may be any word, stored as 0): float64 ``(expected,)``."""
     flat = np.zeros(expected)
-    for k, m in enumerate(_TOKEN.finditer(body)):
+    for k, m in enumerate(TOKEN.finditer(body)):
         if has_breaks and k % stride == 1:
             continue
         tok = m.group()
@@ -335,107 +333,6 @@ def _parse_tokens(body: bytes, path: str, n_lines: int, stride: int, expected: i
 
 
 # ---------------------------------------------------------------------- writing
-def _equal_space(track: EstTrack) -> bool:
-    if "EqualSpace" in track.header:  # keep what the source file said (ST semantics)
-        return track.header["EqualSpace"] in ("true", "1")
-    d = np.diff(track.times)
-    return bool(d.size == 0 or (np.all(np.isfinite(d)) and np.allclose(d, np.median(d), rtol=1e-4, atol=0)))
-
-
-def _check_text(text: str, what: str) -> str:
-    if "\n" in text or "\r" in text:
-        raise SettingsError(f"{what} {text!r} contains a line break and cannot be written to an EST header")
-    return text.strip()
-
-
-def _as_track(obj: EstTrack | Recording, channels: Sequence[str] | None) -> EstTrack:
-    if not isinstance(obj, EstTrack):
-        from .layouts import recording_to_columns
-
-        names, values = recording_to_columns(obj)
-        breaks = ~obj.valid.any(axis=1) if obj.n_coils else np.zeros(obj.n_frames, dtype=bool)
-        obj = EstTrack(times=obj.times, values=values, channels=names, breaks=breaks,
-                       header={"units": "mm"})
-    if channels is not None:
-        idx = []
-        for name in channels:
-            if name not in obj.channels:
-                raise NoSuchNameError(f"no channel {name!r}; channels are {list(obj.channels)}")
-            idx.append(obj.channels.index(name))
-        obj = dataclasses.replace(obj, values=obj.values[:, idx], channels=tuple(channels))
-    return obj
-
-
-def _channel_lines(track: EstTrack) -> list[str]:
-    return [f"Channel_{i} {_check_text(n, 'channel name')}\n" for i, n in enumerate(track.channels)]
-
-
-def _unit_lines(track: EstTrack) -> list[str]:
-    """The track's ``units`` header features (any spelling of the key), as header lines."""
-    return [f"{key} {_check_text(str(value), 'header value')}\n" for key, value in track.header.items()
-            if key.lower() == "units" and _TOKEN.fullmatch(key.encode("utf-8"))]
-
-
-def write_est(obj: EstTrack | Recording, path: str | os.PathLike, binary: bool = True,
-              channels: Sequence[str] | None = None, byte_order: str = "<",
-              time_decimals: int | None = None) -> None:
-    """Write an EstTrack or a Recording as an EST track (float32 binary or ASCII).
-
-    Binary output has the header of speech_tools' ``save_est_binary_ts`` plus,
-    when the track says its unit, one ``units`` feature line after the channel
-    lines (speech_tools keeps unknown keys as features, so ``ch_track`` still
-    reads the file); other extra features are dropped, as ST does.
-    ``byte_order='>'`` writes big-endian data with ``ByteOrder 10``.  ASCII
-    output follows ``save_est_ts`` (time ``%f`` when that keeps float32
-    precision, values ``%.9g``) and keeps extra features after the channel
-    lines.  A Recording becomes the columns of
-    :func:`.layouts.recording_to_columns` (positions in mm), frames where no
-    coil is valid get break flag 0, and both headers carry ``units mm``, so
-    reading the file back never has to guess the unit.  ``channels``
-    optionally selects and orders the columns written.  ``time_decimals``
-    (ASCII only) writes times with that many decimals, e.g. 9 for LSL timestamps
-    (large float64 seconds that ``%f``/``%.9g`` would round to 1-10 µs).
-    """
-    if byte_order not in ("<", ">"):
-        raise SettingsError(f"byte_order must be '<' or '>', got {byte_order!r}")
-    track = _as_track(obj, channels)
-    n_frames, n_channels = track.values.shape
-    eq = int(_equal_space(track))
-    lines = _channel_lines(track)
-    if binary:
-        head = ["EST_File Track\n", "DataType binary\n", f"ByteOrder {'01' if byte_order == '<' else '10'}\n",
-                f"NumFrames {n_frames}\n", f"NumChannels {n_channels}\n", f"EqualSpace {eq}\n",
-                "BreaksPresent true\n", "CommentChar ;\n", "\n", *lines, *_unit_lines(track),
-                "EST_Header_End\n"]
-        rec = np.empty((n_frames, 2 + n_channels), dtype=np.dtype(byte_order + "f4"))
-        rec[:, 0] = track.times
-        rec[:, 1] = np.where(track.breaks, 0.0, 1.0)
-        rec[:, 2:] = track.values
-        with atomic_write(path, "wb") as fh:
-            fh.write("".join(head).encode("utf-8"))
-            fh.write(rec.tobytes())
-        return
-    features = []
-    for key, value in track.header.items():
-        if key in _STRUCTURAL or "Channel_" in key or key == "EST_File":
-            continue  # written by us, or would rename channels when read by ST
-        if not _TOKEN.fullmatch(key.encode("utf-8")) or key == END.decode():
-            raise SettingsError(f"header key {key!r} cannot be written to an EST header")
-        features.append(f"{key} {_check_text(str(value), 'header value')}\n")
-    head = ["EST_File Track\n", "DataType ascii\n", f"NumFrames {n_frames}\n", f"NumChannels {n_channels}\n",
-            "NumAuxChannels 0\n", f"EqualSpace {eq}\n", "BreaksPresent true\n", *lines, *features,
-            "EST_Header_End\n"]
-    t32 = track.times.astype(np.float32)
-    if time_decimals is not None:
-        tfmt = f"%.{int(time_decimals)}f"
-    else:  # %f when six decimals keep every time as the float32 the binary format would hold
-        tfmt = "%f" if np.array_equal(np.round(track.times, 6).astype(np.float32), t32, equal_nan=True) else "%.9g"
-    row = tfmt + "\t%s \t" + "%.9g " * n_channels + "\n"
-    flags = np.where(track.breaks, "0", "1").tolist()
-    body = [row % (t, f, *v) for t, f, v in zip(track.times.tolist(), flags, track.values.tolist(), strict=True)]
-    with atomic_write(path, "w") as fh:
-        fh.write("".join(head))
-        fh.write("".join(body))
 
 
 def read_est(path: str | os.PathLike, layout: str | os.PathLike | Layout | None = None, units: str | None = None,

@@ -262,7 +262,7 @@ class LiveRecorder:
 
     def close(self) -> Path | None:
         """Write the EST file (None when nothing arrived); the journal goes once the file is complete."""
-        from .est import write_est
+        from .est_write import write_est
 
         if self._fh is not None:
             self._fh.close()

@@ -23,7 +23,7 @@ def test_synthetic_to_bvh(tmp_path):
 
 
 def test_corpus_directory_with_a_broken_file(tmp_path, capsys):
-    from ema_rig.ema_bvh.est import write_est
+    from ema_rig.ema_bvh.est_write import write_est
 
     corpus = tmp_path / "corpus" / "spk1"
     corpus.mkdir(parents=True)
@@ -46,7 +46,7 @@ def test_corpus_directory_with_a_broken_file(tmp_path, capsys):
 
 
 def test_info_json(tmp_path, capsys):
-    from ema_rig.ema_bvh.est import write_est
+    from ema_rig.ema_bvh.est_write import write_est
 
     path = tmp_path / "x.ema"
     write_est(synthetic_recording(duration_s=1.0), path)
@@ -76,7 +76,7 @@ def test_usage_errors_exit_2(tmp_path):
 
 
 def test_never_valid_coils_left_out_unless_asked(tmp_path, capsys):
-    from ema_rig.ema_bvh.est import write_est
+    from ema_rig.ema_bvh.est_write import write_est
 
     rec = synthetic_recording(duration_s=0.2)
     valid = rec.valid.copy()

@@ -10,7 +10,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ema_rig.ema_bvh.errors import EmaFormatError
-from ema_rig.ema_bvh.est import EstTrack, read_est_track, write_est
+from ema_rig.ema_bvh.est import EstTrack, read_est_track
+from ema_rig.ema_bvh.est_write import write_est
 
 
 def make_track(n_frames: int = 5, n_channels: int = 3, seed: int = 0) -> EstTrack:

@@ -9,7 +9,8 @@ from hypothesis import strategies as st
 
 from ema_rig.ema_bvh.axes import CARSTENS_TO_CANONICAL, MOCHA_TO_CANONICAL, phi_theta_to_axis
 from ema_rig.ema_bvh.errors import EmaFormatError
-from ema_rig.ema_bvh.est import EstTrack, read_est, read_est_track, write_est
+from ema_rig.ema_bvh.est import EstTrack, read_est, read_est_track
+from ema_rig.ema_bvh.est_write import write_est
 from ema_rig.ema_bvh.layouts import (
     Layout,
     detect_layout,

@@ -8,7 +8,7 @@ import itertools
 import numpy as np
 import pytest
 
-from ema_rig.ema_bvh.est import write_est
+from ema_rig.ema_bvh.est_write import write_est
 from ema_rig.ema_bvh.labels import read_tiers
 from ema_rig.ema_bvh.synth import synthetic_recording
 from ema_rig.rigging.cli import main

@@ -12,7 +12,7 @@ import json
 import numpy as np
 
 from ema_rig.ema_bvh import Recording
-from ema_rig.ema_bvh.est import write_est
+from ema_rig.ema_bvh.est_write import write_est
 from ema_rig.ema_bvh.synth import synthetic_speaker
 from ema_rig.rigging.geometry.procedural import procedural_maxilla
 from ema_rig.rigging.mesh.prep import load_mesh
