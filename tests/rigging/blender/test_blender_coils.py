@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ema_rig.ema_bvh import Recording
+from ema_rig.ema_bvh import Recording, readers
 
 pytestmark = pytest.mark.blender
 
@@ -207,7 +207,6 @@ def test_coils_from_blender_bvh_import_follow_bones(bpy, coils, tmp_path, single
 
 
 def test_real_ag501_sweep_becomes_sixteen_empties(bpy, coils, shared_data):
-    readers = pytest.importorskip("ema_rig.ema_bvh.readers")
     rec = readers.read_recording(shared_data / "ag501" / "0021.pos")
     assert (rec.n_frames, rec.n_coils, rec.sample_rate) == (5021, 16, 250.0)
     coll = coils.add_recording(rec, name="0021")

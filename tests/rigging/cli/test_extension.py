@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from ema_rig.ema_bvh import Recording
+from ema_rig.ema_bvh import bvh as bvh_module
 from ema_rig.rigging import cli
 from ema_rig.rigging.cli.extension import (
     BUNDLED_WHEELS,
@@ -175,7 +176,6 @@ def test_import_operators_run_from_the_install(bpy, installed, tmp_path):
     assert info["sample_rate_hz"] == 200.0 and info["n_frames"] == 60
     assert info["invalid_fraction"] == pytest.approx(5 / 180)
 
-    bvh_module = pytest.importorskip("ema_rig.ema_bvh.bvh")
     bvh = tmp_path / "utt8.bvh"
     with pytest.warns(UserWarning, match="held"):  # the JAW gap is held in the file
         bvh_module.write_bvh(rec, bvh)
