@@ -56,7 +56,8 @@ def _align(u: np.ndarray, s: np.ndarray, v: np.ndarray, prev: np.ndarray) -> tup
     """Reorder, re-sign and (in degenerate planes) rotate one SVD so ``v`` stays close to ``prev``.
 
     Every step keeps ``u·diag(s)·vᵀ`` unchanged (the in-plane rotation only where
-    two singular values agree to :data:`DEGENERATE`), so the split stays exact.
+    two singular values agree to :data:`DEGENERATE`; ``v = prev`` where all three
+    do), so the split stays exact.
     """
     perm = max(_PERMS, key=lambda p: sum(abs(prev[:, k] @ v[:, p[k]]) for k in range(3)))
     u, s, v = u[:, perm], s[list(perm)], v[:, perm]
@@ -66,6 +67,8 @@ def _align(u: np.ndarray, s: np.ndarray, v: np.ndarray, prev: np.ndarray) -> tup
         k = int(np.argmin(np.abs(np.einsum("ik,ik->k", prev, v))))
         u[:, k], v[:, k] = -u[:, k], -v[:, k]
     scale = max(float(s.max()), 1e-12)
+    if float(s.max() - s.min()) <= DEGENERATE * scale:  # all three agree: every turn of v is free
+        return u @ (v.T @ prev), s, prev.copy()  # (pairwise turns below would leave v off prev)
     for i, j in ((0, 1), (0, 2), (1, 2)):
         if abs(s[i] - s[j]) <= DEGENERATE * scale:
             m2 = v[:, [i, j]].T @ prev[:, [i, j]]
