@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ...ema_bvh.atomic import atomic_write
-from ...ema_bvh.errors import SettingsError
+from ...ema_bvh.errors import EmaFormatError, SettingsError
 
 __all__ = ["add_weights_animation", "read_glb", "write_glb"]
 
@@ -28,23 +28,29 @@ _FLOAT = 5126
 
 
 def read_glb(path: str | os.PathLike) -> tuple[dict[str, Any], bytearray]:
-    """The JSON document and the BIN chunk of a .glb (ValueError if it is not one)."""
+    """The JSON document and the BIN chunk of a .glb (EmaFormatError naming the file if it is not one)."""
     data = Path(path).read_bytes()
     if len(data) < 20 or data[:4] != _MAGIC:
-        raise SettingsError(f"{path}: not a glTF binary (no 'glTF' magic)")
+        raise EmaFormatError(path, "not a glTF binary (no 'glTF' magic)", offset=0)
     version, length = struct.unpack_from("<II", data, 4)
     if version != 2 or length != len(data):
-        raise SettingsError(f"{path}: glTF binary version {version}, length {length} for {len(data)} bytes")
+        raise EmaFormatError(path, f"glTF binary version {version}, length {length} for {len(data)} bytes",
+                             offset=4)
     json_len, kind = struct.unpack_from("<I4s", data, 12)
     if kind != _JSON or 20 + json_len > len(data):
-        raise SettingsError(f"{path}: the first chunk is not a JSON chunk")
-    doc = json.loads(data[20:20 + json_len].decode("utf-8"))
+        raise EmaFormatError(path, "the first chunk is not a JSON chunk", offset=12)
+    try:
+        doc = json.loads(data[20:20 + json_len].decode("utf-8"))
+    except ValueError as exc:  # also UnicodeDecodeError
+        raise EmaFormatError(path, f"the JSON chunk is not JSON text ({exc})", offset=20) from None
+    if not isinstance(doc, dict):
+        raise EmaFormatError(path, f"the JSON chunk holds a {type(doc).__name__}, not a glTF object", offset=20)
     blob = bytearray()
     at = 20 + json_len
     if at + 8 <= len(data):
         bin_len, kind = struct.unpack_from("<I4s", data, at)
         if kind != _BIN or at + 8 + bin_len > len(data):
-            raise SettingsError(f"{path}: the second chunk is not a BIN chunk")
+            raise EmaFormatError(path, "the second chunk is not a BIN chunk", offset=at)
         blob = bytearray(data[at + 8:at + 8 + bin_len])
     return doc, blob
 
@@ -64,10 +70,10 @@ def write_glb(path: str | os.PathLike, doc: dict[str, Any], blob: bytes) -> None
             fh.write(struct.pack("<I4s", len(blob), _BIN) + blob)
 
 
-def _float_accessor(doc: dict[str, Any], blob: bytes, index: int) -> np.ndarray:
+def _float_accessor(path: str | os.PathLike, doc: dict[str, Any], blob: bytes, index: int) -> np.ndarray:
     acc = doc["accessors"][index]
     if acc.get("componentType") != _FLOAT or acc.get("type") != "SCALAR" or "sparse" in acc:
-        raise SettingsError("key times must be a plain float SCALAR accessor")
+        raise EmaFormatError(path, f"key times (accessor {index}) must be a plain float SCALAR accessor")
     view = doc["bufferViews"][acc["bufferView"]]
     start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
     return np.frombuffer(bytes(blob), np.float32, acc["count"], start).astype(np.float64)
@@ -97,7 +103,7 @@ def add_weights_animation(path: str | os.PathLike, node_name: str, times_s: np.n
         raise SettingsError(f"{path}: expected exactly one animation, found {len(anims)}")
     anim = anims[0]
     times = max((s["input"] for s in anim["samplers"]), key=lambda i: doc["accessors"][i]["count"])
-    key_t = _float_accessor(doc, blob, times)
+    key_t = _float_accessor(path, doc, blob, times)
     resampled = np.column_stack([np.interp(key_t, t, w[:, k]) for k in range(w.shape[1])]).astype(np.float32)
     blob += b"\x00" * (-len(blob) % 4)
     doc["bufferViews"].append({"buffer": 0, "byteOffset": len(blob), "byteLength": resampled.nbytes})
