@@ -139,7 +139,10 @@ def new_empty(name: str, part: str, recording: str, collection: bpy.types.Collec
 def new_mesh_object(name: str, part: str, recording: str, vertices: np.ndarray, faces: np.ndarray,
                     collection: bpy.types.Collection, created: list, *, smooth: bool = True,
                     data: bpy.types.Mesh | None = None) -> bpy.types.Object:
-    """A mesh object from triangle arrays (bulk ``foreach_set``), or sharing an existing mesh ``data``."""
+    """A mesh object from triangle arrays (bulk ``foreach_set``), or sharing an existing mesh ``data``.
+
+    ``smooth`` shades the new mesh smooth, else flat.
+    """
     if data is None:
         v = np.ascontiguousarray(vertices, dtype=np.float32).reshape(-1, 3)
         f = np.ascontiguousarray(faces, dtype=np.int32).reshape(-1, 3)
@@ -154,6 +157,8 @@ def new_mesh_object(name: str, part: str, recording: str, vertices: np.ndarray, 
         data.update()
         if smooth:
             data.shade_smooth()
+        else:  # new polygons have no sharp_face attribute, which Blender reads as smooth
+            data.shade_flat()
     ob = bpy.data.objects.new(name, data)
     created.append(ob)
     _tag(ob, part, recording)
