@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ema_rig.ema_bvh import read_bvh, read_est_track, read_recording, write_bvh, write_est, write_pos
-from ema_rig.ema_bvh.carstens import _recording_to_raw
+from ema_rig.ema_bvh.carstens_write import recording_to_raw
 from ema_rig.ema_bvh.synth import synthetic_recording
 
 
@@ -52,7 +52,7 @@ def fromfile_seconds(path: Path) -> float:
 
 def write_text_table(rec, path: Path) -> None:
     """A Carstens text table (header row, 7 tab-separated columns per channel, 2 decimals)."""
-    raw = _recording_to_raw(rec).reshape(rec.n_frames, -1)
+    raw = recording_to_raw(rec).reshape(rec.n_frames, -1)
     names = [f"Ch{c + 1}_{f}" for c in range(rec.n_coils) for f in ("X", "Y", "Z", "phi", "theta", "RMS", "Extra")]
     np.savetxt(path, np.nan_to_num(raw), fmt="%.2f", delimiter="\t", header="\t".join(names), comments="")
 

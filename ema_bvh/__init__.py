@@ -10,11 +10,14 @@ This package never imports ``bpy``: it runs and is tested in any Python.
 
 from .ag500_model import forward_amplitudes
 from .bvh import BvhWriteReport, read_bvh, write_bvh
-from .carstens import Amplitudes, read_amplitudes, read_carstens_text, read_pos, write_pos
+from .carstens import Amplitudes, read_amplitudes, read_pos
+from .carstens_text import read_carstens_text
+from .carstens_write import write_pos
 from .errors import EmaFormatError
 from .est import EstTrack, read_est, read_est_track
 from .est_write import write_est
-from .layouts import Layout, est_to_recording
+from .layout_spec import Layout
+from .layouts import est_to_recording
 from .ndi import read_ndi_tsv
 from .processing import fill_gaps, head_correct, lowpass, process, resample
 from .readers import FORMATS, read_recording, sniff_format

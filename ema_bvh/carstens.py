@@ -1,4 +1,4 @@
-"""Carstens AG500 / AG50x (AG501) ``.pos``, ``.amp`` and text-table readers, and a ``.pos`` writer.
+"""Carstens AG500 / AG50x (AG501) ``.pos`` and ``.amp`` readers (text tables: :mod:`.carstens_text`; writing: :mod:`.carstens_write`).
 
 Layouts (docs/formats.md, *Carstens*): little-endian float32, per frame and channel
 ``x y z phi theta rms extra`` (mm, degrees).  AG500 files have no header (12
@@ -12,11 +12,9 @@ Coils are named ``Ch1`` … ``ChN`` after their 1-based Sensin socket.
 from __future__ import annotations
 
 import dataclasses
-import io
 import math
 import os
 import re
-import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -24,19 +22,18 @@ import numpy as np
 
 from ._files import read_input
 from ._scan import is_plain_number
-from .atomic import atomic_write
-from .axes import CARSTENS_TO_CANONICAL, axis_to_phi_theta, phi_theta_to_axis, to_canonical
+from .axes import CARSTENS_TO_CANONICAL, phi_theta_to_axis, to_canonical
 from .errors import EmaFormatError, SettingsError
 from .recording import Recording, finite_rows
 
-__all__ = ["Amplitudes", "read_amplitudes", "read_carstens_text", "read_pos", "write_pos"]
+__all__ = ["Amplitudes", "read_amplitudes", "read_pos"]
 
 PathLike = str | os.PathLike
 ChannelNames = Sequence[str] | Mapping[int, str] | None
 
 _MAGIC = b"AG50xDATA_V"
 _FIELDS = ("x", "y", "z", "phi", "theta", "rms", "extra")
-_AG500_CHANNELS, _AG500_RATE, _AG500_TRANSMITTERS, _AG50X_TRANSMITTERS = 12, 200.0, 6, 9
+AG500_CHANNELS, AG500_RATE, _AG500_TRANSMITTERS, _AG50X_TRANSMITTERS = 12, 200.0, 6, 9
 _MAX_CHANNELS = 4096  # far above any real device; stops absurd headers before allocation
 _RATE_RANGE = (0.01, 1e6)  # Hz; real devices record at 100 … 1250 Hz
 #: What an articulograph can write: coordinates within 1 m of the centre (the AG500 transmitters
@@ -49,7 +46,7 @@ AG500_MAX_AMPLITUDE = 1000.0
 
 
 @dataclasses.dataclass
-class _Header:
+class CarstensHeader:
     version: str  # "AG500" (headerless) or the first line, e.g. "AG50xDATA_V003"
     size: int  # bytes before the first sample
     n_channels: int
@@ -58,10 +55,10 @@ class _Header:
     key_lines: dict[str, int]  # header key -> 1-based line number
 
 
-def _parse_header(data: bytes, path: PathLike) -> _Header:
+def parse_ag50x_header(data: bytes, path: PathLike) -> CarstensHeader:
     """Header of a Carstens file; headerless files get the AG500 defaults."""
     if not data.startswith(_MAGIC):
-        return _Header("AG500", 0, _AG500_CHANNELS, _AG500_RATE, {}, {})
+        return CarstensHeader("AG500", 0, AG500_CHANNELS, AG500_RATE, {}, {})
     end1 = data.find(b"\n", 0, 64)
     first = data[: end1 if end1 >= 0 else 64].rstrip(b"\r").decode("latin-1")
     if end1 < 0 or not re.fullmatch(r"AG50xDATA_V00[123]", first):
@@ -86,7 +83,7 @@ def _parse_header(data: bytes, path: PathLike) -> _Header:
             key_lines[key.strip()] = number
     n_channels = _header_number(fields, key_lines, "NumberOfChannels", path, integer=True, limit=_MAX_CHANNELS)
     rate = _header_number(fields, key_lines, "SamplingFrequencyHz", path, integer=False, limit=_RATE_RANGE[1])
-    return _Header(first, size, int(n_channels), float(rate), fields, key_lines)
+    return CarstensHeader(first, size, int(n_channels), float(rate), fields, key_lines)
 
 
 def _header_number(fields: dict, key_lines: dict, key: str, path: PathLike, *, integer: bool,
@@ -109,7 +106,7 @@ def _header_number(fields: dict, key_lines: dict, key: str, path: PathLike, *, i
     return value
 
 
-def _frames(data: bytes, header: _Header, values_per_channel: int, path: PathLike, what: str) -> np.ndarray:
+def _frames(data: bytes, header: CarstensHeader, values_per_channel: int, path: PathLike, what: str) -> np.ndarray:
     """Body as float64 ``(F, C, values_per_channel)``; the file must end on a frame boundary."""
     frame_bytes = header.n_channels * values_per_channel * 4
     body = len(data) - header.size
@@ -247,7 +244,7 @@ def raw_to_recording(
         raise EmaFormatError(path, f"the file does not describe a valid recording: {exc}") from None
 
 
-def _header_meta(header: _Header) -> dict[str, Any]:
+def header_meta(header: CarstensHeader) -> dict[str, Any]:
     return {"version": header.version, "header": dict(header.fields), "header_size": header.size}
 
 
@@ -271,7 +268,7 @@ def read_pos(
     values, so :func:`~.readers.read_recording` sets it.
     """
     data = read_input(path)
-    header = _parse_header(data, path)
+    header = parse_ag50x_header(data, path)
     if "Calf_Channel_0" in header.fields:
         raise EmaFormatError(
             path, "this is an AG50x amplitude (.amp) file (header has Calf_Channel_0); use read_amplitudes",
@@ -281,7 +278,7 @@ def read_pos(
     if check_values and header.size == 0:
         _refuse_implausible(path, ag500_implausible(raw), raw, ".pos")
     source = "carstens-ag500-pos" if header.size == 0 else "carstens-ag50x-pos"
-    return raw_to_recording(raw, header.sample_rate, source=source, meta=_header_meta(header),
+    return raw_to_recording(raw, header.sample_rate, source=source, meta=header_meta(header),
                          channel_names=channel_names, rms_max=rms_max, drop_inactive=drop_inactive, path=path)
 
 
@@ -312,7 +309,7 @@ def read_amplitudes(path: PathLike, *, check_values: bool = False) -> Amplitudes
     (:func:`amplitudes_implausible`) or that holds only zeros and NaN.
     """
     data = read_input(path)
-    header = _parse_header(data, path)
+    header = parse_ag50x_header(data, path)
     n_tx = _AG500_TRANSMITTERS if header.size == 0 else _AG50X_TRANSMITTERS
     calibration = None
     if header.size:
@@ -332,7 +329,7 @@ def read_amplitudes(path: PathLike, *, check_values: bool = False) -> Amplitudes
     )
 
 
-def _calf_channel(key: str, value: str, header: _Header, n_tx: int, path: PathLike) -> int:
+def _calf_channel(key: str, value: str, header: CarstensHeader, n_tx: int, path: PathLike) -> int:
     """Channel index of a ``Calf_Channel_<i>=[ v1 … v9 ]`` line, after checking its syntax."""
     ch, numbers = int(key.rsplit("_", 1)[1]), value.strip()[1:-1].split()
     ok = value.strip().startswith("[") and value.strip().endswith("]") and len(numbers) == n_tx
@@ -342,168 +339,3 @@ def _calf_channel(key: str, value: str, header: _Header, n_tx: int, path: PathLi
     return ch
 
 
-def _header_line(key: str, value: Any) -> str:
-    text = f"{key}={value}"
-    if any(c in text for c in "\n\r\0"):
-        raise SettingsError(f"header entry {key!r} contains a line break or NUL")
-    return text + "\n"
-
-
-def _rate_text(rate: float) -> str:
-    return str(int(rate)) if float(rate).is_integer() else repr(float(rate))
-
-
-def write_pos(
-    recording: Recording | np.ndarray,
-    path: PathLike,
-    *,
-    version: str = "ag500",
-    sample_rate: float | None = None,
-) -> None:
-    """Write a Carstens ``.pos``: ``version="ag500"`` (headerless, 12 channels, 200 Hz) or ``"ag50x"`` (V003).
-
-    A Recording is converted back to Carstens axes (positions and coil axes →
-    phi/theta, 0 without orientations); rms and extra come from ``meta["extra"]``
-    when present, else 0;
-    invalid samples are written as NaN, inactive channels as zeros.  Coil names
-    are not stored (``.pos`` knows only socket numbers).  AG500 output is padded
-    with all-zero channels up to 12, which read back as inactive.  An ndarray
-    ``(F, C, 7)`` is taken as raw samples already in Carstens order and axes.
-    """
-    if version not in ("ag500", "ag50x"):
-        raise SettingsError(f"version must be 'ag500' or 'ag50x', got {version!r}")
-    header_fields: dict[str, str] = {}
-    if isinstance(recording, Recording):
-        raw = _recording_to_raw(recording)
-        rate = recording.sample_rate if sample_rate is None else float(sample_rate)
-        header_fields = dict(recording.meta.get("header", {})) if recording.source.startswith("carstens") else {}
-    else:
-        raw = np.asarray(recording, dtype=np.float64)
-        if raw.ndim != 3 or raw.shape[2] != 7:
-            raise SettingsError(f"raw samples must have shape (F, C, 7), got {raw.shape}")
-        rate = _AG500_RATE if sample_rate is None else float(sample_rate)
-    n_frames, n_ch, _ = raw.shape
-    if version == "ag500":
-        if n_ch > _AG500_CHANNELS:
-            raise SettingsError(f"an AG500 .pos holds 12 channels, got {n_ch}; use version='ag50x'")
-        if rate != _AG500_RATE:
-            raise SettingsError(f"an AG500 .pos is 200 Hz by definition, got {rate:g} Hz; use version='ag50x'")
-        raw = np.concatenate([raw, np.zeros((n_frames, _AG500_CHANNELS - n_ch, 7))], axis=1)
-        head = b""
-    else:
-        if not (np.isfinite(rate) and rate > 0):
-            raise SettingsError(f"sample rate must be positive, got {rate}")
-        lines = [_header_line("NumberOfChannels", n_ch), _header_line("SamplingFrequencyHz", _rate_text(rate))]
-        lines += [_header_line(k, v) for k, v in header_fields.items()
-                  if k not in ("NumberOfChannels", "SamplingFrequencyHz") and not k.startswith("Calf_")]
-        text = "".join(lines).encode("latin-1", errors="replace")
-        base = len(b"AG50xDATA_V003\n00000000\n") + len(text) + 1  # at least one NUL after the text
-        size = -(-base // 512) * 512
-        head = b"AG50xDATA_V003\n" + f"{size:08d}\n".encode() + text
-        head += b"\0" * (size - len(head))
-    with atomic_write(path, "wb") as fh:
-        fh.write(head)
-        fh.write(raw.astype("<f4").tobytes())
-
-
-def _recording_to_raw(rec: Recording) -> np.ndarray:
-    """Canonical Recording → raw Carstens samples ``(F, C, 7)`` (inverse of :func:`raw_to_recording`)."""
-    back = CARSTENS_TO_CANONICAL.T
-    raw = np.zeros((rec.n_frames, rec.n_coils, 7))
-    raw[..., 0:3] = to_canonical(rec.positions, back)
-    if rec.orientations is not None:
-        phi, theta = axis_to_phi_theta(to_canonical(rec.orientations, back))
-        raw[..., 3], raw[..., 4] = phi, theta
-    for k, name in ((5, "rms"), (6, "extra")):
-        values = rec.meta.get("extra", {}).get(name)
-        if values is not None and np.shape(values) == (rec.n_frames, rec.n_coils):
-            raw[..., k] = values
-    raw[..., 0:6][~rec.valid] = np.nan
-    inactive = set(rec.meta.get("inactive_channels", ()))
-    for c, name in enumerate(rec.coils):
-        if name in inactive:
-            raw[:, c] = 0.0
-    return raw
-
-
-def read_carstens_text(
-    path: PathLike,
-    *,
-    like_pos: PathLike | None = None,
-    channel_names: ChannelNames = None,
-    rms_max: float | None = None,
-    drop_inactive: bool = False,
-) -> Recording:
-    """Read a tab-separated Carstens text table (7 columns per channel in ``.pos`` order).
-
-    An optional header row ``Ch1_X Ch1_Y …`` is recognised and skipped.  The sample
-    rate and header come from ``like_pos`` (the matching ``.pos``) when given;
-    otherwise 200 Hz for 12 channels (AG500) and 250 Hz for any other count (AG50x
-    default).  The conversion to canonical axes is that of :func:`read_pos`.
-    """
-    data = read_input(path)
-    try:
-        text = data.decode("ascii")
-    except UnicodeDecodeError as exc:
-        raise EmaFormatError(path, "non-ASCII byte in a numeric text table", offset=exc.start) from None
-    n_cols, body_start, first_line = _text_table_header(text, path)
-    values = _text_table_values(text, body_start, first_line, n_cols, path)
-    rows = values.shape[0]
-    n_ch = n_cols // 7
-    meta: dict[str, Any] = {"version": "text"}
-    rate = _AG500_RATE if n_ch == _AG500_CHANNELS else 250.0
-    if like_pos is not None:
-        pos_data = read_input(like_pos)
-        header = _parse_header(pos_data, like_pos)
-        if header.n_channels != n_ch:
-            raise EmaFormatError(path, f"{n_ch} channels, but {os.fspath(like_pos)} has {header.n_channels}")
-        rate, meta = header.sample_rate, _header_meta(header)
-    meta["text_file"] = os.fspath(path)
-    return raw_to_recording(values.reshape(rows, n_ch, 7), rate, source="carstens-text", meta=meta,
-                         channel_names=channel_names, rms_max=rms_max, drop_inactive=drop_inactive, path=path)
-
-
-def _text_table_header(text: str, path: PathLike) -> tuple[int, int, int]:
-    """Column count, offset and line number of the first data row of a Carstens text table."""
-    pos, number = 0, 1
-    while True:
-        end = text.find("\n", pos)
-        tokens = text[pos:end if end >= 0 else len(text)].split()
-        if tokens:
-            break
-        if end < 0:
-            raise EmaFormatError(path, "empty text table", line=1)
-        pos, number = end + 1, number + 1
-    n_cols = len(tokens)
-    if n_cols % 7:
-        raise EmaFormatError(path, f"{n_cols} columns is not a multiple of 7 (fields per channel)", line=number)
-    if is_plain_number(tokens[0]):
-        return n_cols, pos, number
-    if not all(re.fullmatch(r"Ch\d+_\w+", t) for t in tokens):
-        raise EmaFormatError(path, "header row must hold ChN_field labels", line=number)
-    return n_cols, len(text) if end < 0 else end + 1, number + 1
-
-
-def _text_table_values(text: str, start: int, first_line: int, n_cols: int, path: PathLike) -> np.ndarray:
-    """The rows from ``start`` (file line ``first_line``) as float64 ``(F, n_cols)``, by numpy's C parser.
-
-    When that fails the rows are walked once more to name the first bad line.
-    """
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # "empty input file": checked below
-            values = np.loadtxt(io.StringIO(text[start:]), dtype=np.float64, comments=None, ndmin=2)
-        if values.shape[1] == n_cols or values.size == 0:
-            return values.reshape(-1, n_cols)
-    except ValueError:
-        pass
-    for number, line in enumerate(text[start:].split("\n"), start=first_line):
-        tokens = line.split()
-        if not tokens:
-            continue
-        if len(tokens) != n_cols:
-            raise EmaFormatError(path, f"expected {n_cols} columns, got {len(tokens)}", line=number)
-        for col, token in enumerate(tokens, start=1):
-            if not is_plain_number(token):
-                raise EmaFormatError(path, f"column {col}: {token[:20]!r} is not a number", line=number)
-    raise EmaFormatError(path, "unreadable numbers", line=first_line)

@@ -27,7 +27,7 @@ from .errors import EmaFormatError
 
 if TYPE_CHECKING:
 
-    from .layouts import Layout
+    from .layout_spec import Layout
     from .recording import Recording
 
 __all__ = ["EstTrack", "read_est", "read_est_track"]

@@ -25,162 +25,28 @@ reads back in mm without options.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import re
-import tomllib
 import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from .axes import CARSTENS_TO_CANONICAL, MOCHA_TO_CANONICAL, phi_theta_to_axis
+from .axes import CARSTENS_TO_CANONICAL, MOCHA_TO_CANONICAL
 from .errors import EmaFormatError, SettingsError
 from .est import EstTrack
-from .recording import Recording, finite_rows
+from .layout_columns import gather_blocks, gather_columns
+from .layout_spec import CoilSpec, Layout, matrix_to_axes, unit_scale
+from .recording import Recording
 
-__all__ = ["PRESETS", "CoilSpec", "Layout", "detect_layout", "est_to_recording", "recording_to_columns",
-           "unit_scale"]
+__all__ = ["PRESETS", "detect_layout", "est_to_recording", "recording_to_columns"]
 
 PRESETS = ("generic", "mngu0", "mocha", "artk")
-_UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "0.01mm": 0.01, "10um": 0.01, "10µm": 0.01}
 _POS = {"x": 0, "y": 1, "z": 2, "px": 0, "py": 1, "pz": 2}
 _ORI = {"ox": 0, "oy": 1, "oz": 2}
 _ARTK = re.compile(r"(ch\d+)_(x|y|z|phi|theta|rms|extra)", re.IGNORECASE)
-_AXIS = re.compile(r"([+-]?)([xyz])")
 _CHANNEL_LINE = re.compile(r"Channel_\d+")
-
-
-def unit_scale(units: str) -> float:
-    """Millimetres per unit for ``mm``, ``cm``, ``m``, ``0.01mm`` (= ``10um``)."""
-    key = str(units).strip().lower().replace(" ", "")
-    if key not in _UNITS:
-        raise SettingsError(f"unknown unit {units!r}; expected one of {sorted(_UNITS)}")
-    return _UNITS[key]
-
-
-def _matrix_to_axes(m: np.ndarray) -> tuple[str, str, str]:
-    """Signed-permutation matrix (canonical = M @ file) → axes spec such as ('y', '-x', 'z')."""
-    out = []
-    for row in np.asarray(m):
-        j = int(np.argmax(np.abs(row)))
-        out.append(("-" if row[j] < 0 else "") + "xyz"[j])
-    return tuple(out)
-
-
-@dataclasses.dataclass(frozen=True)
-class CoilSpec:
-    """Channel names of one coil: position in file axes (2 or 3), axis vector or phi/theta, extras."""
-
-    position: tuple[str, ...]
-    orientation: tuple[str, str, str] | None = None
-    angles: tuple[str, str] | None = None  # Carstens phi, theta in degrees
-    extra: tuple[tuple[str, str], ...] = ()  # (meta["extra"] name, channel)
-
-
-@dataclasses.dataclass
-class Layout:
-    """How a track's channels become coils.
-
-    ``axes[i]`` names the (signed) file axis that gives canonical axis i, e.g.
-    ``("x", "-y", "z")``.  ``units`` (if set) wins over the file header;
-    ``default_units`` applies when neither the caller nor the header says.
-    """
-
-    name: str
-    coils: dict[str, CoilSpec]
-    units: str | None = None
-    default_units: str = "mm"
-    axes: tuple[str, str, str] = ("x", "y", "z")
-    dimensions: int = 3
-    sample_rate: float | None = None  # nominal rate, used when the times cannot tell
-    source: str | None = None  # the mapping file, for error messages
-
-    def permutation(self) -> tuple[np.ndarray, np.ndarray]:
-        """(file axis index, sign) for each canonical axis."""
-        idx, sign = [], []
-        for a in self.axes:
-            m = _AXIS.fullmatch(str(a).strip().lower())
-            if m is None:
-                raise EmaFormatError(self.source, f"axes entry {a!r} is not one of x, y, z, -x, -y, -z")
-            idx.append("xyz".index(m.group(2)))
-            sign.append(-1.0 if m.group(1) == "-" else 1.0)
-        if sorted(idx) != [0, 1, 2]:
-            raise EmaFormatError(self.source, f"axes {list(self.axes)} must use each of x, y, z once")
-        return np.array(idx), np.array(sign)
-
-    @classmethod
-    def from_toml(cls, path: str | os.PathLike) -> Layout:
-        """Read a mapping file::
-
-            units = "mm"              # mm, cm, m, 0.01mm (optional; default: header, else mm)
-            axes = ["x", "-y", "z"]   # file axis giving canonical x, y, z (optional)
-            sample_rate = 250         # Hz, only used for files of fewer than 2 frames (optional)
-            [coils.T1]
-            position = ["TT_x", "TT_y", "TT_z"]       # 2 names = midsagittal (file z = 0)
-            orientation = ["TT_ox", "TT_oy", "TT_oz"] # or: angles = ["TT_phi", "TT_theta"]
-            extra = { rms = "TT_rms" }
-        """
-        spath = os.fspath(path)
-        try:
-            with open(spath, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise EmaFormatError(spath, "layout mapping file not found") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            m = re.search(r"line (\d+)", str(exc))
-            raise EmaFormatError(spath, f"not valid TOML: {exc}", line=int(m.group(1)) if m else None) from None
-        return cls.from_dict(data, source=spath)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any], source: str | None = None) -> Layout:
-        """Build a Layout from the parsed TOML schema of :meth:`from_toml`; errors name ``source``."""
-        def fail(msg: str) -> EmaFormatError:
-            return EmaFormatError(source, msg)
-
-        unknown = set(data) - {"name", "units", "axes", "sample_rate", "coils"}
-        if unknown:
-            raise fail(f"unknown top-level keys {sorted(unknown)}")
-        units = data.get("units")
-        if units is not None:
-            try:
-                unit_scale(units)
-            except ValueError as exc:
-                raise fail(str(exc)) from None
-        axes = data.get("axes", ["x", "y", "z"])
-        if not (isinstance(axes, list) and len(axes) == 3 and all(isinstance(a, str) for a in axes)):
-            raise fail("axes must be a list of three strings such as [\"x\", \"-y\", \"z\"]")
-        rate = data.get("sample_rate")
-        if rate is not None and not (isinstance(rate, int | float) and rate > 0):
-            raise fail(f"sample_rate must be a positive number, got {rate!r}")
-        coils_in = data.get("coils")
-        if not isinstance(coils_in, dict) or not coils_in:
-            raise fail("no [coils.<name>] tables")
-
-        def names(value: Any, n: tuple[int, ...], what: str) -> tuple[str, ...]:
-            if not (isinstance(value, list) and len(value) in n and all(isinstance(v, str) for v in value)):
-                raise fail(f"{what} must be a list of {' or '.join(map(str, n))} channel names")
-            return tuple(v.strip() for v in value)
-
-        coils: dict[str, CoilSpec] = {}
-        for coil, spec in coils_in.items():
-            bad = set(spec) - {"position", "orientation", "angles", "extra"} if isinstance(spec, dict) else None
-            if bad or bad is None or "position" not in spec or {"orientation", "angles"} <= set(spec):
-                raise fail(f"coils.{coil} must be a table with position and at most one of orientation or "
-                           f"angles (plus extra); unknown keys: {sorted(bad or [])}")
-            extra = spec.get("extra", {})
-            if not (isinstance(extra, dict) and all(isinstance(v, str) for v in extra.values())):
-                raise fail(f"coils.{coil}.extra must map names to channel names")
-            opt = {k: names(spec[k], (n,), f"coils.{coil}.{k}") for k, n in (("orientation", 3), ("angles", 2))
-                   if k in spec}
-            coils[str(coil)] = CoilSpec(position=names(spec["position"], (2, 3), f"coils.{coil}.position"),
-                                        extra=tuple((str(k), v.strip()) for k, v in extra.items()), **opt)
-        dims = 2 if all(len(c.position) == 2 for c in coils.values()) else 3
-        layout = cls(name=str(data.get("name", source or "mapping")), coils=coils, units=units,
-                     axes=tuple(axes), dimensions=dims, sample_rate=rate, source=source)
-        layout.permutation()  # validate now
-        return layout
 
 
 # ------------------------------------------------------------------ presets
@@ -261,7 +127,7 @@ def _mocha(channels: Sequence[str]) -> tuple[Layout, list[str]]:
     found, ignored = _group(channels, re.compile(r"(.+)_([xy])", re.IGNORECASE))
     coils = {c: CoilSpec(position=(p["x"], p["y"])) for c, p in found.items() if len(p) == 2}
     ignored += [ch for c, p in found.items() if c not in coils for ch in p.values()]
-    return Layout(name="mocha", coils=coils, default_units="0.01mm", axes=_matrix_to_axes(MOCHA_TO_CANONICAL),
+    return Layout(name="mocha", coils=coils, default_units="0.01mm", axes=matrix_to_axes(MOCHA_TO_CANONICAL),
                   dimensions=2, sample_rate=500.0), ignored
 
 
@@ -275,7 +141,7 @@ def _artk(channels: Sequence[str], path: Any) -> tuple[Layout, list[str]]:
         angles = (f["phi"], f["theta"]) if "phi" in f and "theta" in f else None
         extra = tuple((k, f[k]) for k in ("rms", "extra") if k in f)
         coils[coil] = CoilSpec(position=(f["x"], f["y"], f["z"]), angles=angles, extra=extra)
-    return Layout(name="artk", coils=coils, default_units="mm", axes=_matrix_to_axes(CARSTENS_TO_CANONICAL),
+    return Layout(name="artk", coils=coils, default_units="mm", axes=matrix_to_axes(CARSTENS_TO_CANONICAL),
                   sample_rate=200.0), ignored
 
 
@@ -340,120 +206,6 @@ def _units_from_spread(positions: np.ndarray) -> str:
     if values.size == 0:
         return "cm"
     return "cm" if float(np.median(values)) < 20.0 else "mm"
-
-
-#: numbers per block of :func:`_gather_blocks` (a block of positions and axes stays in the CPU cache)
-_BLOCK_VALUES = 1 << 16
-
-
-def _gather(values: np.ndarray, columns: np.ndarray, fill: float) -> np.ndarray:
-    """``values[:, columns]`` (columns (C,) or (C, k)) as a new array, ``fill`` where a column index is -1."""
-    out = values.take(np.maximum(columns, 0).ravel(), axis=1).reshape(values.shape[0], *columns.shape)
-    missing = columns < 0
-    if missing.any():
-        out[:, missing] = fill
-    return out
-
-
-def _strided_view(values: np.ndarray, columns: np.ndarray) -> np.ndarray | None:
-    """Read-only ``values[:, columns]`` (columns (C, k)) as a view when the columns step evenly over coils and
-    components (``base + i * coil_step + j * component_step``, e.g. ``T1_px T1_py T1_pz T1_ox …``), else None."""
-    n_coils, k = columns.shape
-    if columns.size == 0 or (columns < 0).any():
-        return None
-    base = int(columns[0, 0])
-    coil_step = int(columns[1, 0]) - base if n_coils > 1 else 0
-    comp_step = int(columns[0, 1]) - base if k > 1 else 0
-    if not np.array_equal(columns, base + coil_step * np.arange(n_coils)[:, None] + comp_step * np.arange(k)):
-        return None
-    item = values.strides[1]
-    return np.lib.stride_tricks.as_strided(values[:, base:], shape=(values.shape[0], n_coils, k),
-                                           strides=(values.strides[0], coil_step * item, comp_step * item),
-                                           writeable=False)
-
-
-class _Columns:
-    """Copies ``values[lo:hi, columns]`` into float64 blocks: a strided view where the columns allow, else take."""
-
-    def __init__(self, values: np.ndarray, columns: np.ndarray, fill: float) -> None:
-        self.values, self.columns, self.fill = values, columns, fill
-        self.view = _strided_view(values, columns)
-        self.flat = np.maximum(columns, 0).ravel()
-        self.missing = columns < 0 if (columns < 0).any() else None
-
-    def copy_into(self, out: np.ndarray, lo: int, hi: int, factor: np.ndarray | None = None) -> None:
-        """``out`` = the block's columns (× ``factor``: fused into the converting copy on the strided view)."""
-        if self.view is not None:
-            if factor is None:
-                out[...] = self.view[lo:hi]
-            else:  # float32 -> float64 is exact, so this is the copy then the product, in one pass
-                np.multiply(self.view[lo:hi], factor, out=out)
-            return
-        out[...] = self.values[lo:hi].take(self.flat, axis=1).reshape(out.shape)
-        if self.missing is not None:
-            out[:, self.missing] = self.fill
-        if factor is not None:
-            out *= factor
-
-
-def _unit_rows(v: np.ndarray) -> np.ndarray:
-    """``v`` (..., 3) scaled in place to unit length; zero or non-finite rows become NaN; returns those rows."""
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    norm = x * x
-    norm += y * y
-    norm += z * z
-    np.sqrt(norm, out=norm)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        v /= norm[..., None]
-    bad = ~(norm > 0) | ~np.isfinite(norm)
-    if bad.any():
-        v[bad] = np.nan
-    return bad
-
-
-def _gather_blocks(values: np.ndarray, pos_cols: np.ndarray, factor: np.ndarray, ori_cols: np.ndarray | None,
-                   angle_cols: np.ndarray, perm: np.ndarray, sign: np.ndarray, extra_cols: dict[str, np.ndarray],
-                   valid: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, dict[str, np.ndarray]]:
-    """Positions ``values[:, pos_cols] * factor`` (file z = 0 where a column is -1), unit axes (``ori_cols``
-    times ``sign``, or from phi/theta ``angle_cols``), extras, all float64 (F, C, …) and new; ``valid`` cleared
-    in place where a position or an axis is not finite.
-
-    One pass over the frames in blocks: each block of the track (any float
-    dtype, e.g. the float32 records of a binary file) is converted, scaled,
-    normalised and checked while it is in the CPU cache, so ``valid`` holds what
-    the Recording constructor would find again (an axis is finite after
-    scaling exactly when its norm was finite and positive).
-    """
-    n_frames, n_coils = valid.shape
-    positions = np.empty((n_frames, n_coils, 3))
-    pos = _Columns(values, pos_cols, 0.0)
-    factor = None if np.all(factor == 1.0) else factor
-    orientations = ori = None
-    flip = (sign < 0).any()
-    by_angles = np.flatnonzero(angle_cols[:, 0] >= 0)
-    if ori_cols is not None:
-        orientations = np.empty((n_frames, n_coils, 3))
-        ori = _Columns(values, ori_cols, np.nan)
-    extras = {k: np.empty((n_frames, n_coils)) for k in extra_cols}
-    extra = {k: _Columns(values, cols[:, None], np.nan) for k, cols in extra_cols.items()}
-    step = max(1, _BLOCK_VALUES // max(1, 3 * n_coils))
-    for lo in range(0, n_frames, step):
-        hi = min(lo + step, n_frames)
-        p = positions[lo:hi]
-        pos.copy_into(p, lo, hi, factor)
-        ok = finite_rows(p)
-        if ori is not None:
-            o = orientations[lo:hi]
-            ori.copy_into(o, lo, hi, sign if flip else None)
-            if by_angles.size:
-                block = values[lo:hi]
-                axes_ = phi_theta_to_axis(block[:, angle_cols[by_angles, 0]], block[:, angle_cols[by_angles, 1]])
-                o[:, by_angles] = axes_[..., perm] * sign
-            ok &= ~_unit_rows(o)
-        valid[lo:hi] &= ok
-        for k, col in extra.items():
-            col.copy_into(extras[k][lo:hi, :, None], lo, hi)
-    return positions, orientations, extras
 
 
 def _channel_list_offset(track: EstTrack) -> int | None:
@@ -533,14 +285,14 @@ def _est_to_recording(track: EstTrack, layout: str | os.PathLike | Layout | None
     if unit_from == "preset" and lay.name == "mngu0":
         # docs/formats.md, Channel layouts: sources disagree on mngu0's unit; decide from the data range.
         # distances: the axis order does not matter; the rows _units_from_spread samples
-        sample = _gather(values[:: max(1, values.shape[0] // 200)], pos_cols, fill=0.0).astype(np.float64)
+        sample = gather_columns(values[:: max(1, values.shape[0] // 200)], pos_cols, fill=0.0).astype(np.float64)
         unit, unit_from = _units_from_spread(sample), "data range"
     try:
         scale = unit_scale(unit)
     except ValueError as exc:
         raise EmaFormatError(path if unit_from == "header" else where, str(exc)) from None
     valid = np.repeat(~track.breaks[:, None], len(names), axis=1)  # and, below: position and axis finite
-    positions, orientations, extra = _gather_blocks(values, pos_cols, sign * scale, ori_cols if all(has_ori)
+    positions, orientations, extra = gather_blocks(values, pos_cols, sign * scale, ori_cols if all(has_ori)
                                                     else None, angle_cols, perm, sign, extra_cols, valid)
     if n > 1 and not np.all(np.diff(track.times) > 0):
         bad = int(np.argmin(np.diff(track.times) > 0)) + 1

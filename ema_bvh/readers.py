@@ -174,7 +174,7 @@ def read_recording(
         options.setdefault("check_values", True)
         rec = read_pos(p, **options)
     elif fmt == "carstens-text":
-        from .carstens import read_carstens_text
+        from .carstens_text import read_carstens_text
 
         rec = read_carstens_text(p, **options)
     elif fmt == "ndi-tsv":

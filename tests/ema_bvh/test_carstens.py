@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from ema_rig.ema_bvh.axes import CARSTENS_TO_CANONICAL, phi_theta_to_axis, to_canonical
-from ema_rig.ema_bvh.carstens import read_amplitudes, read_carstens_text, read_pos, write_pos
+from ema_rig.ema_bvh.carstens import read_amplitudes, read_pos
+from ema_rig.ema_bvh.carstens_text import read_carstens_text
+from ema_rig.ema_bvh.carstens_write import write_pos
 from ema_rig.ema_bvh.errors import EmaFormatError
 from ema_rig.ema_bvh.recording import Recording
 

@@ -11,13 +11,8 @@ from ema_rig.ema_bvh.axes import CARSTENS_TO_CANONICAL, MOCHA_TO_CANONICAL, phi_
 from ema_rig.ema_bvh.errors import EmaFormatError
 from ema_rig.ema_bvh.est import EstTrack, read_est, read_est_track
 from ema_rig.ema_bvh.est_write import write_est
-from ema_rig.ema_bvh.layouts import (
-    Layout,
-    detect_layout,
-    est_to_recording,
-    recording_to_columns,
-    unit_scale,
-)
+from ema_rig.ema_bvh.layout_spec import Layout, unit_scale
+from ema_rig.ema_bvh.layouts import detect_layout, est_to_recording, recording_to_columns
 from ema_rig.ema_bvh.recording import Recording
 
 
@@ -290,11 +285,11 @@ def _awkward_track(n_frames=50, seed=3):
                      "extra": {"rms": "c2_rms"}}}}).coils["a"]}, axes=("y", "-x", "z"))])
 @pytest.mark.filterwarnings("ignore:overflow")
 def test_block_mapping_matches_one_block_and_the_constructor(monkeypatch, layout):
-    import ema_rig.ema_bvh.layouts as layouts
+    import ema_rig.ema_bvh.layout_columns as layout_columns
 
     t = _awkward_track()
     whole = est_to_recording(t, layout=layout)
-    monkeypatch.setattr(layouts, "_BLOCK_VALUES", 7)  # blocks of 2 frames or fewer, a ragged last one
+    monkeypatch.setattr(layout_columns, "BLOCK_VALUES", 7)  # blocks of 2 frames or fewer, a ragged last one
     blocks = est_to_recording(t, layout=layout)
     _assert_same_recording(whole, blocks)
     checked = Recording(coils=blocks.coils, times=blocks.times, positions=blocks.positions,

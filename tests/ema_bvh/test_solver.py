@@ -26,7 +26,8 @@ from ema_rig.ema_bvh.ag500_model import (
     scale_factors,
 )
 from ema_rig.ema_bvh.axes import CARSTENS_TO_CANONICAL, phi_theta_to_axis, to_canonical
-from ema_rig.ema_bvh.carstens import read_amplitudes, read_pos, write_pos
+from ema_rig.ema_bvh.carstens import read_amplitudes, read_pos
+from ema_rig.ema_bvh.carstens_write import write_pos
 from ema_rig.ema_bvh.errors import EmaFormatError
 from ema_rig.ema_bvh.readers import read_recording
 from ema_rig.ema_bvh.solver import load_calibration, solve_amplitude_file, solve_amplitudes, write_amp

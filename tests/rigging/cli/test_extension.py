@@ -161,7 +161,7 @@ def test_every_class_follows_the_naming_convention(bpy, installed):
 
 
 def test_import_operators_run_from_the_install(bpy, installed, tmp_path):
-    from ema_rig.ema_bvh.carstens import write_pos
+    from ema_rig.ema_bvh.carstens_write import write_pos
 
     rec = _small_recording()
     pos = tmp_path / "utt7.pos"
