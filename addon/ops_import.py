@@ -231,7 +231,7 @@ class EMA_OT_use_armature(bpy.types.Operator):
         return ob is not None and ob.type == "ARMATURE"
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from ..rigging.blender.coils import coils_from_armature
+        from ..rigging.blender.armature_coils import coils_from_armature
 
         try:
             coll = coils_from_armature(context.active_object, scale=self.scale, scene=context.scene)

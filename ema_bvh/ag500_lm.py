@@ -89,6 +89,22 @@ def _solve5(h: np.ndarray, g: np.ndarray) -> np.ndarray:
     return x
 
 
+def _damped_step(jac: np.ndarray, r: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Levenberg–Marquardt step of every sample (5, N) with damping λ · diag(JᵀJ), whether it is finite
+    (a non-finite one is zeroed), and the cost drop the linear model predicts for it."""
+    h = np.einsum("akn,bkn->abn", jac, jac)
+    g = np.einsum("akn,kn->an", jac, r)
+    with np.errstate(all="ignore"):
+        damp = lam * np.maximum(h.reshape(25, -1)[::6], 1e-30)  # λ · diag(JᵀJ)
+        h.reshape(25, -1)[::6] += damp
+        step = _solve5(h, g)
+        ok = np.isfinite(step).all(axis=0)
+        if not ok.all():
+            step[:, ~ok] = 0.0
+        predicted = np.einsum("an,an->n", step, g + damp * step)  # cost drop of the linear model
+    return step, ok, predicted
+
+
 def levenberg_marquardt(
     amps: np.ndarray,
     k: np.ndarray,
@@ -123,16 +139,8 @@ def levenberg_marquardt(
     lam = np.full(n, _LAMBDA0)
     tol_rad = np.radians(tol)
     for it in range(1, max_iter + 1):
-        h = np.einsum("akn,bkn->abn", jac, jac)
-        g = np.einsum("akn,kn->an", jac, r)
+        step, ok, predicted = _damped_step(jac, r, lam)
         with np.errstate(all="ignore"):
-            damp = lam * np.maximum(h.reshape(25, -1)[::6], 1e-30)  # λ · diag(JᵀJ)
-            h.reshape(25, -1)[::6] += damp
-            step = _solve5(h, g)
-            ok = np.isfinite(step).all(axis=0)
-            if not ok.all():
-                step[:, ~ok] = 0.0
-            predicted = np.einsum("an,an->n", step, g + damp * step)  # cost drop of the linear model
             p_new = p + step[:3]
             o_new = o + step[3] * u + step[4] * v
             o_new /= np.sqrt(np.einsum("an,an->n", o_new, o_new))

@@ -218,20 +218,7 @@ def write_bvh(
     away from the previous sample's axis.  Invalid samples are held (never
     NaN) and reported with one warning.
     """
-    if rotation not in _ROTATION_MODES:
-        raise SettingsError(f"rotation must be one of {_ROTATION_MODES}, got {rotation!r}")
-    if pole not in _POLES:
-        raise SettingsError(f"pole must be one of {tuple(_POLES)}, got {pole!r}")
-    scale = float(scale)
-    if not (math.isfinite(scale) and scale > 0):
-        raise SettingsError(f"scale must be a positive number, got {scale!r}")
-    if not (math.isfinite(end_site_mm) and end_site_mm > 0):
-        raise SettingsError(f"end_site_mm must be a positive number of mm, got {end_site_mm!r}")
-    if recording.n_coils == 0:
-        raise SettingsError("a BVH file needs at least one coil")
-    if rotation == "normal" and recording.orientations is None:
-        raise SettingsError("rotation='normal' needs orientations; the recording has none (use 'euler' or 'none')")
-
+    scale = _check_options(recording, rotation, pole, scale, end_site_mm)
     n_frames, n_coils = recording.n_frames, recording.n_coils
     valid = recording.valid.copy()
     axes = None
@@ -246,40 +233,11 @@ def write_bvh(
     pos_dec = int(min(8, max(4, math.ceil(4 - math.log10(scale) - 1e-9))))
     blocks: list[np.ndarray] = [positions]
     decimals = [pos_dec] * 3
-    pos_names = ["Xposition", "Yposition", "Zposition"]
-    channels: list[list[str]] = []
-    end_sites: list[np.ndarray] = []
-    flips = {c: 0 for c in recording.coils}
-    orders = {c: "" for c in recording.coils}
-    length = end_site_mm * scale
-    fixed_pole = _POLES[pole]
-
-    if rotation == "euler":
-        angles = np.zeros((n_frames, n_coils, 3))
-        filled = None if axes is None else _hold(axes, valid)
-        for i, coil in enumerate(recording.coils):
-            p = 2
-            if filled is not None and valid[:, i].any():
-                n, flips[coil] = sign_continuous(filled[:, i]) if sign_continuity else (filled[:, i], 0)
-                p = choose_pole(n[valid[:, i]]) if fixed_pole is None else fixed_pole
-                angles[:, i] = axis_to_euler(n, p)
-            elif fixed_pole is not None:
-                p = fixed_pole
-            letters, a = pole_channels(p)
-            orders[coil] = letters
-            channels.append(pos_names + [f"{ch}rotation" for ch in letters])
-            end_sites.append(np.eye(3)[a] * length)
-        blocks.append(angles)
-        decimals += [4] * 3
-    else:
-        for coil in recording.coils:
-            rot = ["Xrotation", "Yrotation", "Zrotation"] if rotation == "normal" else []
-            orders[coil] = "XYZ" if rotation == "normal" else ""
-            channels.append(pos_names + rot)
-            end_sites.append(np.eye(3)[0] * length)
-        if rotation == "normal":
-            blocks.append(_hold(axes, valid))
-            decimals += [6] * 3
+    channels, end_sites, flips, orders, rot_block, rot_dec = _rotation_channels(
+        recording, rotation, axes, valid, end_site_mm * scale, _POLES[pole], sign_continuity)
+    if rot_block is not None:
+        blocks.append(rot_block)
+        decimals += [rot_dec] * 3
 
     # Column matrix (F, C*k): per coil its position then rotation channels.
     values = np.concatenate(blocks, axis=-1)
@@ -287,13 +245,7 @@ def write_bvh(
     decimals_all = decimals * n_coils
     offsets = positions[0] if n_frames else np.zeros((n_coils, 3))
 
-    if any(held.values()):
-        summary = ", ".join(f"{c}: {k}" for c, k in held.items() if k)
-        extra = f"; never valid (written as zeros): {', '.join(never)}" if never else ""
-        warnings.warn(
-            f"write_bvh: held {sum(held.values())} invalid samples at the last valid value ({summary}){extra}",
-            stacklevel=2,
-        )
+    _warn_held(held, never)
 
     frame_time = 1.0 / recording.sample_rate
     header = _header(names, offsets, channels, end_sites, single_root, n_frames, frame_time)
@@ -313,3 +265,68 @@ def write_bvh(
         rotation=rotation,
         single_root=single_root,
     )
+
+
+def _check_options(recording: Recording, rotation: str, pole: str, scale: float, end_site_mm: float) -> float:
+    """SettingsError for an option :func:`write_bvh` cannot use; the scale as a float."""
+    if rotation not in _ROTATION_MODES:
+        raise SettingsError(f"rotation must be one of {_ROTATION_MODES}, got {rotation!r}")
+    if pole not in _POLES:
+        raise SettingsError(f"pole must be one of {tuple(_POLES)}, got {pole!r}")
+    scale = float(scale)
+    if not (math.isfinite(scale) and scale > 0):
+        raise SettingsError(f"scale must be a positive number, got {scale!r}")
+    if not (math.isfinite(end_site_mm) and end_site_mm > 0):
+        raise SettingsError(f"end_site_mm must be a positive number of mm, got {end_site_mm!r}")
+    if recording.n_coils == 0:
+        raise SettingsError("a BVH file needs at least one coil")
+    if rotation == "normal" and recording.orientations is None:
+        raise SettingsError("rotation='normal' needs orientations; the recording has none (use 'euler' or 'none')")
+    return scale
+
+
+def _rotation_channels(recording: Recording, rotation: str, axes: np.ndarray | None, valid: np.ndarray,
+                       length: float, fixed_pole: int | None, sign_continuity: bool):
+    """Per coil its channel names and End Site, the sign flips and Euler orders, and the rotation columns
+    ``(F, C, 3)`` with their decimals (None for ``rotation="none"``)."""
+    n_frames, n_coils = recording.n_frames, recording.n_coils
+    pos_names = ["Xposition", "Yposition", "Zposition"]
+    channels: list[list[str]] = []
+    end_sites: list[np.ndarray] = []
+    flips = {c: 0 for c in recording.coils}
+    orders = {c: "" for c in recording.coils}
+    if rotation == "euler":
+        angles = np.zeros((n_frames, n_coils, 3))
+        filled = None if axes is None else _hold(axes, valid)
+        for i, coil in enumerate(recording.coils):
+            p = 2
+            if filled is not None and valid[:, i].any():
+                n, flips[coil] = sign_continuous(filled[:, i]) if sign_continuity else (filled[:, i], 0)
+                p = choose_pole(n[valid[:, i]]) if fixed_pole is None else fixed_pole
+                angles[:, i] = axis_to_euler(n, p)
+            elif fixed_pole is not None:
+                p = fixed_pole
+            letters, a = pole_channels(p)
+            orders[coil] = letters
+            channels.append(pos_names + [f"{ch}rotation" for ch in letters])
+            end_sites.append(np.eye(3)[a] * length)
+        return channels, end_sites, flips, orders, angles, 4
+    for coil in recording.coils:
+        rot = ["Xrotation", "Yrotation", "Zrotation"] if rotation == "normal" else []
+        orders[coil] = "XYZ" if rotation == "normal" else ""
+        channels.append(pos_names + rot)
+        end_sites.append(np.eye(3)[0] * length)
+    if rotation == "normal":
+        return channels, end_sites, flips, orders, _hold(axes, valid), 6
+    return channels, end_sites, flips, orders, None, 0
+
+
+def _warn_held(held: dict[str, int], never: list[str]) -> None:
+    """One warning counting the invalid samples held at their last valid value, per coil."""
+    if any(held.values()):
+        summary = ", ".join(f"{c}: {k}" for c, k in held.items() if k)
+        extra = f"; never valid (written as zeros): {', '.join(never)}" if never else ""
+        warnings.warn(
+            f"write_bvh: held {sum(held.values())} invalid samples at the last valid value ({summary}){extra}",
+            stacklevel=3,
+        )

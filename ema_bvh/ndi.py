@@ -149,28 +149,7 @@ def read_ndi_tsv(
     values = _parse_rows(body, lines, len(header), path)
     del body
 
-    times = values[:, 0]
-    bad_time = np.flatnonzero(~np.isfinite(times))
-    if bad_time.size:
-        raise EmaFormatError(path, "AudioTime[s] is missing", line=lines[bad_time[0]])
-    dropped = False
-    with np.errstate(all="ignore"):
-        steps = np.diff(times)
-    if len(times) >= 3:
-        period = float(np.median(steps[1:]))
-        first_step = times[1] - times[0]
-        if period > 0 and (first_step <= 0 or first_step > _FIRST_LINE_JUMP * period):
-            values, times, lines, steps, dropped = values[1:], times[1:], lines[1:], steps[1:], True
-    if np.any(steps <= 0):
-        at = int(np.flatnonzero(steps <= 0)[0]) + 1
-        raise EmaFormatError(path, f"AudioTime[s] does not increase ({times[at - 1]:g} then {times[at]:g})",
-                             line=lines[at])
-    rate = _DEFAULT_RATE
-    if steps.size:
-        step = float(np.median(steps))
-        if not 1e-6 <= step < np.inf:
-            raise EmaFormatError(path, f"implausible median AudioTime step {step:g} s", line=lines[0])
-        rate = float(round(1.0 / step)) or _DEFAULT_RATE  # steps > 2 s: nominal rate, times stay exact
+    values, times, lines, rate, dropped = _timing(values, lines, path)
 
     groups = values[:, 3:].reshape(len(lines), n_groups, 9)
     names = _sensor_names(groups[..., 0], lines, path)
@@ -206,3 +185,32 @@ def read_ndi_tsv(
         source="ndi-wave-tsv",
         meta=meta,
     )
+
+
+def _timing(values: np.ndarray, lines: list[int], path: str | os.PathLike,
+            ) -> tuple[np.ndarray, np.ndarray, list[int], float, bool]:
+    """The rows, their AudioTime times and line numbers (a bogus first line dropped), the rate, and whether
+    the first line was dropped; EmaFormatError for missing or non-increasing times."""
+    times = values[:, 0]
+    bad_time = np.flatnonzero(~np.isfinite(times))
+    if bad_time.size:
+        raise EmaFormatError(path, "AudioTime[s] is missing", line=lines[bad_time[0]])
+    dropped = False
+    with np.errstate(all="ignore"):
+        steps = np.diff(times)
+    if len(times) >= 3:
+        period = float(np.median(steps[1:]))
+        first_step = times[1] - times[0]
+        if period > 0 and (first_step <= 0 or first_step > _FIRST_LINE_JUMP * period):
+            values, times, lines, steps, dropped = values[1:], times[1:], lines[1:], steps[1:], True
+    if np.any(steps <= 0):
+        at = int(np.flatnonzero(steps <= 0)[0]) + 1
+        raise EmaFormatError(path, f"AudioTime[s] does not increase ({times[at - 1]:g} then {times[at]:g})",
+                             line=lines[at])
+    rate = _DEFAULT_RATE
+    if steps.size:
+        step = float(np.median(steps))
+        if not 1e-6 <= step < np.inf:
+            raise EmaFormatError(path, f"implausible median AudioTime step {step:g} s", line=lines[0])
+        rate = float(round(1.0 / step)) or _DEFAULT_RATE  # steps > 2 s: nominal rate, times stay exact
+    return values, times, lines, rate, dropped

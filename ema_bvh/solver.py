@@ -149,19 +149,8 @@ def solve_amplitudes(
     {socket: name}) says otherwise; ``drop_inactive`` as in read_pos; ``path``
     only names the source in error messages.
     """
-    source_meta: dict[str, Any] = {}
-    if isinstance(amps, Amplitudes):
-        if amps.n_transmitters != _AG500_TX:
-            raise EmaFormatError(path, _AG501_MESSAGE)
-        sample_rate, source_meta = amps.sample_rate, {"header": dict(amps.header)}
-        amps = amps.amps
-    a = np.asarray(amps, dtype=np.float64)
-    if a.ndim != 3 or a.shape[2] != _AG500_TX or a.shape[0] < 1 or a.shape[1] < 1:
-        if a.ndim == 3 and a.shape[2] == 9:
-            raise EmaFormatError(path, _AG501_MESSAGE)
-        message = f"amplitudes must have shape (frames, channels, 6), got {a.shape}"
-        raise SettingsError(message) if path is None else EmaFormatError(path, message)
-    n_frames, n_coils, _ = a.shape
+    a, sample_rate, source_meta = _amplitude_array(amps, sample_rate, path)
+    n_coils = a.shape[1]
     cal = load_calibration(calibration, n_coils)
     names = channel_coil_names(n_coils, coil_names)
     if not (int(max_iter) >= 1 and float(tol) > 0 and float(max_radius_mm) > 0
@@ -184,16 +173,7 @@ def solve_amplitudes(
     starts = None if start is None else _start_poses(start, n_coils)
     res = track(np.where(usable[..., None], a, 0.0), k, usable, opts, start=starts)
 
-    raw = np.full((n_frames, n_coils, 7), np.nan)
-    ok = res.status == 0
-    phi, theta = axis_to_phi_theta(res.o)
-    raw[..., 0:3] = np.where(ok[..., None], res.p, np.nan)
-    raw[..., 3] = np.where(ok, phi, np.nan)
-    raw[..., 4] = np.where(ok, theta, np.nan)
-    converged = (res.status == 0) | (res.status == 2) | (res.status == 3)
-    raw[..., 5] = np.where(converged, rms_from_cost(res.cost), np.nan)
-    raw[..., 6] = np.where(ok, res.iters, -res.iters)
-    raw[:, inactive] = 0.0
+    raw = _raw_samples(res, inactive)
     meta = dict(source_meta)
     meta["solver"] = {
         "model": "TAPADM calcamps (AG500, 6 dipole transmitters)",
@@ -232,3 +212,39 @@ def solve_amplitude_file(
     if channel_names is not None:
         options.setdefault("coil_names", channel_names)
     return solve_amplitudes(amps, calibration, path=path, **options)
+
+
+def _amplitude_array(amps: Amplitudes | np.ndarray, sample_rate: float, path: PathLike | None,
+                     ) -> tuple[np.ndarray, float, dict[str, Any]]:
+    """The amplitudes as float64 (F, C, 6), the sample rate and the file's header metadata; a clear error for
+    AG501 (9-transmitter) data or another shape (EmaFormatError naming ``path``, else SettingsError)."""
+    source_meta: dict[str, Any] = {}
+    if isinstance(amps, Amplitudes):
+        if amps.n_transmitters != _AG500_TX:
+            raise EmaFormatError(path, _AG501_MESSAGE)
+        sample_rate, source_meta = amps.sample_rate, {"header": dict(amps.header)}
+        amps = amps.amps
+    a = np.asarray(amps, dtype=np.float64)
+    if a.ndim != 3 or a.shape[2] != _AG500_TX or a.shape[0] < 1 or a.shape[1] < 1:
+        if a.ndim == 3 and a.shape[2] == 9:
+            raise EmaFormatError(path, _AG501_MESSAGE)
+        message = f"amplitudes must have shape (frames, channels, 6), got {a.shape}"
+        raise SettingsError(message) if path is None else EmaFormatError(path, message)
+    return a, sample_rate, source_meta
+
+
+def _raw_samples(res: Any, inactive: np.ndarray) -> np.ndarray:
+    """The solver's result as raw Carstens samples (F, C, 7): position, phi, theta, rms, ±iterations;
+    NaN where it failed, zeros for empty sockets."""
+    n_frames, n_coils = res.status.shape
+    raw = np.full((n_frames, n_coils, 7), np.nan)
+    ok = res.status == 0
+    phi, theta = axis_to_phi_theta(res.o)
+    raw[..., 0:3] = np.where(ok[..., None], res.p, np.nan)
+    raw[..., 3] = np.where(ok, phi, np.nan)
+    raw[..., 4] = np.where(ok, theta, np.nan)
+    converged = (res.status == 0) | (res.status == 2) | (res.status == 3)
+    raw[..., 5] = np.where(converged, rms_from_cost(res.cost), np.nan)
+    raw[..., 6] = np.where(ok, res.iters, -res.iters)
+    raw[:, inactive] = 0.0
+    return raw

@@ -195,12 +195,14 @@ def _bvh_file(tmp_path, rec: Recording, single_root: bool):
 
 @pytest.mark.parametrize(("single_root", "global_scale", "scale"), [(False, 0.001, 1.0), (True, 1.0, 0.001)])
 def test_coils_from_blender_bvh_import_follow_bones(bpy, coils, tmp_path, single_root, global_scale, scale):
+    from ema_rig.rigging.blender.armature_coils import coils_from_armature
+
     rec = _recording(n_frames=40).select(["T1", "T2", "JAW"])
     rec = rec.replace(valid=np.ones((40, 3), bool), positions=np.nan_to_num(rec.positions, nan=1.0))
     path, writer_encodes_axes = _bvh_file(tmp_path, rec, single_root)
     bpy.ops.import_anim.bvh(filepath=str(path), global_scale=global_scale, use_fps_scale=False)
     arm = next(ob for ob in bpy.data.objects if ob.type == "ARMATURE")
-    coll = coils.coils_from_armature(arm, scale=scale, roles={"JAW": "jaw"})
+    coll = coils_from_armature(arm, scale=scale, roles={"JAW": "jaw"})
     found = coils.find_coils(coll)
     assert set(found) == {"T1", "T2", "JAW"}  # the dummy root __0 is not a coil
     assert coils.objects_by_role(coll)["jaw"] is found["JAW"]
@@ -221,7 +223,7 @@ def test_coils_from_blender_bvh_import_follow_bones(bpy, coils, tmp_path, single
                 np.testing.assert_allclose(z_axis / np.linalg.norm(z_axis), rec.orientation(coil)[frame - 1],
                                            atol=1e-3)
     with pytest.raises(ValueError, match="armature"):
-        coils.coils_from_armature(found["T1"])
+        coils_from_armature(found["T1"])
 
 
 def test_real_ag501_sweep_becomes_sixteen_empties(bpy, coils, shared_data):

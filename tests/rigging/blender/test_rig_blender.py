@@ -358,7 +358,7 @@ def test_failed_build_leaves_scene_unchanged(bpy, br, synth3, tmp_path, monkeypa
 
 def test_rig_on_bvh_armature_coils(bpy, br, tmp_path):
     from ema_rig.ema_bvh.bvh import write_bvh
-    from ema_rig.rigging.blender.coils import coils_from_armature
+    from ema_rig.rigging.blender.armature_coils import coils_from_armature
 
     rec = synthetic_speaker(duration_s=1.0)[0].select(["T1", "T2", "T3", "jaw", "ref"])
     write_bvh(rec, tmp_path / "s.bvh")
