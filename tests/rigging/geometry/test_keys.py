@@ -86,3 +86,14 @@ def test_recording_metadata_describes_rate_gaps_and_roles():
     assert meta["invalid_fraction"] == pytest.approx(11 / 20)
     assert meta["invalid_fraction_per_coil"] == pytest.approx({"T1": 0.1, "REF": 1.0})
     assert meta["never_valid"] == ["REF"] and meta["has_orientation"] is False
+
+
+def test_the_plus_z_swing_is_the_general_formula_to_the_bit():
+    """The written-out path for the coils' rest axis +Z gives what the general cross-product path gives."""
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(500, 4, 3))
+    n[5, 3] = np.nan
+    n[7, 2] = (0.0, 0.0, -1.0)  # opposite to the rest axis
+    n[9, 1] = 0.0  # no direction
+    general = keys.swing_quaternions(n, rest=[0.0, 0.0, 1.0])  # a list: not the tuple of the fast path
+    np.testing.assert_array_equal(keys.swing_quaternions(n), general)
