@@ -25,7 +25,10 @@ def as_geometry(obj: Any, what: str = "geometry") -> tuple[np.ndarray, np.ndarra
             and np.shape(obj[1])[1] == 3 and np.issubdtype(np.asarray(obj[1]).dtype, np.integer):
         v, f = np.asarray(obj[0], dtype=float), np.asarray(obj[1], dtype=np.int64)
     else:
-        v, f = np.asarray(obj, dtype=float), None
+        try:
+            v, f = np.asarray(obj, dtype=float), None
+        except (TypeError, ValueError):  # ragged or not numbers: say what was expected
+            raise SettingsError(f"{what} must be a mesh, a (vertices, integer faces) pair or points (N, 3)") from None
     if v.ndim != 2 or v.shape[1] != 3 or len(v) < 3:
         raise SettingsError(f"{what} must be a mesh or at least 3 points (N, 3), got shape {v.shape}")
     if not np.all(np.isfinite(v)):

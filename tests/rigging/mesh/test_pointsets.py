@@ -225,3 +225,11 @@ def test_umeyama_of_coincident_points_keeps_scale_one():
     r, s, t = umeyama(src, src + 2.0, scale=True)
     assert s == 1.0
     np.testing.assert_allclose(r @ src[0] + t, src[0] + 2.0)
+
+
+def test_a_pair_with_float_faces_is_refused_with_what_was_expected():
+    from ema_rig.ema_bvh.errors import SettingsError
+    from ema_rig.rigging.mesh.pointsets import as_geometry
+
+    with pytest.raises(SettingsError, match="integer faces"):
+        as_geometry((np.zeros((4, 3)), np.zeros((2, 3))), "maxilla")
