@@ -74,7 +74,7 @@ def test_every_module_of_the_extension_imports(ext):
     root = Path(ext.__file__).parent
     for path in sorted(root.rglob("*.py")):
         rel = path.relative_to(root)
-        if rel.parts[0] == "wheels":
+        if rel.parts[0] == "wheels" or rel.stem == "__main__":  # __main__ runs the command line
             continue
         name = ".".join((MODULE, *rel.with_suffix("").parts)).removesuffix(".__init__")
         importlib.import_module(name)
@@ -357,7 +357,7 @@ def stream(ext, lsl, shared_data):
     """The extension's own replay (``ema-rig stream``'s library function) in a thread, stopping by itself."""
     import uuid
 
-    live = importlib.import_module(f"{MODULE}.ema_bvh.live")
+    live = importlib.import_module(f"{MODULE}.ema_bvh.live_outlet")
     readers = importlib.import_module(f"{MODULE}.ema_bvh.readers")
     rec = readers.read_recording(shared_data / "ag501/0021.pos").frames(slice(0, 1500))
     name = f"ema-rig-stock-{uuid.uuid4().hex[:10]}"
