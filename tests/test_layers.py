@@ -2,8 +2,8 @@
 
 ``LAYERS`` lists the packages bottom-up; a module may import its own layer and the ones below it,
 never one above.  On top of the order: only ``rigging/blender`` and ``addon`` import Blender's
-modules (``cli`` only to check that Blender is there); ``rigging/geometry`` imports numpy and
-nothing heavier; no ``_private`` name (or ``_private`` module) is imported across packages, and no
+modules (``cli`` only to check that Blender is there); nothing outside ``rigging/cli`` imports it,
+the add-on included; ``rigging/geometry`` imports numpy and nothing heavier; no ``_private`` name (or ``_private`` module) is imported across packages, and no
 ``_private`` name across modules.  Every import counts, also the ones inside functions.
 """
 
@@ -96,6 +96,8 @@ def _violations(path: Path, root: Path = ROOT) -> list[str]:
             target = _layer(f"{module}.{name}" if name and _layer(f"{module}.{name}") else module) or ""
             if target and LAYERS.index(target) > rank:
                 bad.append(f"{where}:{line}: layer {layer} imports {module or PACKAGE} from the higher layer {target}")
+            if target == "rigging.cli" and layer != "rigging.cli":
+                bad.append(f"{where}:{line}: {module} is the command line: only its entry points use it")
             if name and name.startswith("_") and not name.startswith("__") and module != me:
                 bad.append(f"{where}:{line}: imports the private name {name} from {module}")
             parts = module.split(".")
