@@ -3,8 +3,9 @@
 ``LAYERS`` lists the packages bottom-up; a module may import its own layer and the ones below it,
 never one above.  On top of the order: only ``rigging/blender`` and ``addon`` import Blender's
 modules (``cli`` only to check that Blender is there); nothing outside ``rigging/cli`` imports it,
-the add-on included; ``rigging/geometry`` imports numpy and nothing heavier; no ``_private`` name (or ``_private`` module) is imported across packages, and no
-``_private`` name across modules.  Every import counts, also the ones inside functions.
+the add-on included; ``rigging/geometry`` imports numpy and nothing heavier; no ``_private`` name
+(or ``_private`` module) is imported across packages, and no ``_private`` name across modules.
+Every import counts, also the ones inside functions.
 """
 
 from __future__ import annotations
