@@ -173,7 +173,7 @@ class EMA_PG_rig(bpy.types.PropertyGroup):
                ("ENVELOPE", "Envelope", "Blender bone envelopes")),
     )
     collision: BoolProperty(name="Palate Collision", default=True,
-                            description="Shrinkwraps after the armature keep the tongue outside the maxilla")
+                            description="A Geometry Nodes stage after the armature keeps the tongue outside the maxilla")
     jaw_mode: EnumProperty(
         name="Jaw",
         description="How the mandible follows the jaw coil",

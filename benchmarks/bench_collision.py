@@ -177,7 +177,7 @@ def search(bpy, repeats: int = 5) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", default="all")
-    ap.add_argument("--methods", default="project,normal,target,nearest")
+    ap.add_argument("--methods", default="project,shrinkwrap,normal,target,nearest")
     ap.add_argument("--fps", action="store_true", help="also time playback")
     ap.add_argument("--search", action="store_true", help="only compare the BVHTree and scipy depth searches")
     args = ap.parse_args()

@@ -111,7 +111,7 @@ def _add_spec_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tongue-curve", choices=("segments", "single"), help="tongue midline curve(s)")
     p.add_argument("--skin-weights", choices=("arc", "envelope"), help="tongue mesh weighting")
     p.add_argument("--no-collision", dest="collision", action="store_false", default=None,
-                   help="let the tongue pass through the maxilla (default: a Shrinkwrap keeps it out)")
+                   help="let the tongue pass through the maxilla (default: a Geometry Nodes stage keeps it out)")
     p.add_argument("--jaw", dest="jaw_mode", choices=("full", "hinge"),
                    help="full: the mandible rotates about the hinge and translates so its incisor follows the "
                         "jaw coil (default); hinge: rotation about the hinge only")

@@ -80,7 +80,7 @@ class RigSpec:
     root_dorsum_share: float = 0.5  # root hooks: this share follows the dorsum coil, the rest the mandible
     tongue_curve: str = "segments"  # "segments": one curve + Spline IK chain per coil gap; "single": one curve
     skin_weights: str = "arc"  # "arc": arc_length_weights as vertex groups; "envelope": Blender envelopes
-    collision: bool = True  # a Shrinkwrap after the Armature keeps the tongue out of the maxilla
+    collision: bool = True  # a Geometry Nodes stage after the Armature keeps the tongue out of the maxilla
     jaw: str = "full"  # "full": rotation about the hinge + translation (incisor follows the coil); "hinge": rotation only
     head_correct: bool = True  # remove head motion (and align to the occlusal frame) when there are references
     leave_out: str | None = None  # a tongue role whose coil is shown but not hooked (leave-one-coil-out evaluation)

@@ -169,9 +169,10 @@ def test_collision_removes_penetration(bpy, bc):
     r_before = _following(rig, samples)
 
     mods = bc.add_collision(rig)
-    assert [m.type for m in rig.tongue.modifiers] == ["ARMATURE", "SHRINKWRAP", "SHRINKWRAP"]
-    assert all(m.target == rig.maxilla and m.wrap_mode == "OUTSIDE" for m in mods)
-    assert bc.find_collision(rig) == mods
+    assert [m.type for m in rig.tongue.modifiers] == ["ARMATURE", "NODES"]
+    assert bc.find_collision(rig) == mods and rig.tongue["ema_collision_method"] == "project"
+    assert any(n.bl_idname == "GeometryNodeObjectInfo" and n.inputs["Object"].default_value == rig.maxilla
+               for n in mods[0].node_group.nodes)
     groups = {g.name: g.index for g in rig.tongue.vertex_groups}
     members = {name: sum(1 for v in rig.tongue.data.vertices for g in v.groups if g.group == index)
                for name, index in groups.items() if name.startswith("EMA collision")}
@@ -182,8 +183,59 @@ def test_collision_removes_penetration(bpy, bc):
           f" {after['max_depth_mm']:.3f} mm")
     assert after["frames_with_penetration_share"] <= 0.01 and after["max_depth_mm"] <= 0.5
     assert _following(rig, samples) >= r_before - 0.01
+    tree = mods[0].node_group.name
     assert bc.remove_collision(rig) and [m.type for m in rig.tongue.modifiers] == ["ARMATURE"]
     assert bc.COLLISION_GROUP not in rig.tongue.vertex_groups
+    assert tree not in bpy.data.node_groups
+    assert not [a.name for a in rig.tongue.data.attributes if a.name.startswith("ema_collision_")]
+
+
+def _evaluated(bpy, rig, frames) -> np.ndarray:
+    from ema_rig.rigging.blender_rig import _goto
+
+    out = []
+    for f in frames:
+        _goto(bpy.context.scene, float(f))
+        pos = rig.tongue.evaluated_get(bpy.context.evaluated_depsgraph_get()).data.attributes["position"].data
+        buf = np.empty(3 * len(pos), np.float32)
+        pos.foreach_get("vector", buf)
+        out.append(buf.reshape(-1, 3))
+    return np.array(out, dtype=np.float64)
+
+
+def test_nodes_collision_moves_what_the_shrinkwraps_move(bpy, bc):
+    """The Geometry Nodes collision (default) puts the tongue where the two Shrinkwraps put it, sample by sample.
+
+    The safe-ball filter skips the rays of vertices that cannot be inside: no vertex the Shrinkwraps move is
+    left; the rare differences are vertices the armature puts on the surface itself (within a micrometre),
+    which either side of it resolves.
+    """
+    from ema_rig.rigging.blender_rig import build_rig
+    from ema_rig.rigging.rig_read import sample_frames
+
+    rec, truth = synthetic_speaker(duration_s=2.0, head_motion=False)
+    low = np.array([0.0, 0.0, DROP_MM])
+    rig = build_rig(rec, RigSpec.from_recording(rec, collision=False),
+                    meshes={"maxilla": procedural_maxilla(-low, truth.palate - low)})
+    frames = sample_frames(bc._recording_collection(rig))[::2]
+    armature = _evaluated(bpy, rig, frames)
+    bc.add_collision(rig, method="shrinkwrap")
+    assert [m.type for m in rig.tongue.modifiers] == ["ARMATURE", "SHRINKWRAP", "SHRINKWRAP"]
+    ref = _evaluated(bpy, rig, frames)
+    mods = bc.add_collision(rig)
+    assert [m.type for m in rig.tongue.modifiers] == ["ARMATURE", "NODES"] and len(mods) == 1
+    attrs = {a.name for a in rig.tongue.data.attributes if a.name.startswith("ema_collision_")}
+    assert attrs == {f"ema_collision_{kind}{k}" for kind in ("ball", "radius") for k in range(1 + bc.SAFE_POSES)}
+    got = _evaluated(bpy, rig, frames)
+    moved_ref = np.linalg.norm(ref - armature, axis=2) > 1e-9
+    moved = np.linalg.norm(got - armature, axis=2) > 1e-9
+    assert moved_ref.sum() > 1000  # a real test: the tongue presses into the lowered palate
+    np.testing.assert_array_equal(moved, moved_ref)
+    diff = np.linalg.norm(got - ref, axis=2) / rig.scale
+    assert np.mean(diff[moved_ref] < 1e-4) > 0.99 and diff.max() <= 0.3  # mm; at most about the offset
+    # the filter holds for any motion: without the recording's poses (rest pose only) nothing changes
+    bc.add_collision(rig, poses=0)
+    np.testing.assert_allclose(_evaluated(bpy, rig, frames), got, atol=1e-9)
 
 
 def test_build_rig_collision_flag_and_failure(bpy, bc, monkeypatch):
@@ -191,8 +243,7 @@ def test_build_rig_collision_flag_and_failure(bpy, bc, monkeypatch):
 
     rec = synthetic_speaker(duration_s=0.5)[0]
     rig = blender_rig.build_rig(rec, RigSpec.from_recording(rec, markers=False))
-    assert [m.name for m in rig.tongue.modifiers] == ["EMA tongue rig", bc.COLLISION_PROJECT_MODIFIER,
-                                                      bc.COLLISION_MODIFIER]
+    assert [m.name for m in rig.tongue.modifiers] == ["EMA tongue rig", bc.COLLISION_MODIFIER]
     coll = next(c for c in bpy.data.collections if rig.collection.name in c.children)
     assert rig.spec.collision and blender_rig.find_rig(coll).spec.collision
     off = blender_rig.build_rig(rec, RigSpec.from_recording(rec, markers=False, collision=False))

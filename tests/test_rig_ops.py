@@ -102,7 +102,7 @@ def test_options_reach_the_rig(bpy, imported):
     props.bind_frame = 20
     props.skin_weights = "ENVELOPE"
     assert props.collision and bpy.ops.ema.build_rig() == {"FINISHED"}  # on by default
-    assert [m.type for m in _rig(bpy).tongue.modifiers] == ["ARMATURE", "SHRINKWRAP", "SHRINKWRAP"]
+    assert [m.type for m in _rig(bpy).tongue.modifiers] == ["ARMATURE", "NODES"]  # the collision
     props.collision = False
     assert bpy.ops.ema.build_rig() == {"FINISHED"}
     rig = _rig(bpy)

@@ -160,7 +160,7 @@ def test_import_build_evaluate_render_export(scene, shared_data, tmp_path, name,
     assert rig_props.collision  # the default: tongue-palate collision on
     assert bpy.ops.ema.build_rig() == {"FINISHED"}
     tongue = next(ob for ob in bpy.data.objects if ob.get("ema_rig_part") == "tongue")
-    assert any(m.type == "SHRINKWRAP" for m in tongue.modifiers)
+    assert any(m.type == "NODES" and m.name == "EMA collision" for m in tongue.modifiers)
 
     evaluation = tmp_path / "eval.json"
     assert bpy.ops.ema.evaluate_rig(filepath=str(evaluation), plot=True, samples=60) == {"FINISHED"}
