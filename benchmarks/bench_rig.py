@@ -5,10 +5,14 @@ Run: ``python benchmarks/bench_rig.py [--tongue 10000] [--jaw 7000] [--frames 20
 (b) build: ``build_rig`` on a 10 s synthetic recording with a 10k-vertex tongue
 and 7k-vertex mandible and maxilla (procedural meshes at those sizes, given as
 arrays; with ``--blend``, artimate's Tongue/Mandible/Maxilla objects instead).
-Target ≤ 1 s.  (c) playback: ``frame_set`` over 2,000 frames of the full rig
-(best of 3 runs; the median time of the tongue's armature modifier beside it).
-Target ≥ 400 frames/s.  Both are measured without and with the tongue–palate
-collision Shrinkwraps (on by default).
+Target ≤ 1 s.  (c) playback: ``frame_set``
+over 2,000 frames of the full rig, target ≥ 400 frames/s, without and with the
+tongue–palate collision (on by default: the Geometry Nodes stage of
+:mod:`ema_rig.rigging.collision_nodes`), beside the Shrinkwrap stack it replaced
+and a bare armature (the rig's bones, keyed, no constraints, deforming a copy
+of the tongue: the floor).  The variants play in turn, ``--runs`` times, so the
+ratios (frame time over the bare armature's, over the no-collision rig's, in the
+same run) share the machine's load: min and median of the runs are printed.
 """
 
 from __future__ import annotations
@@ -51,18 +55,74 @@ def blend_meshes(bpy, path: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return {name.lower(): mesh for name, mesh in got.items()}
 
 
+def bare_armature(bpy, rig, n_frames: int):
+    """A scene with just the rig's bones (no constraints, keyed rotations) deforming a copy of its tongue.
+
+    The floor of playback: skinning the tongue and stepping the frame, with no hooks, curves or Spline IK.
+    """
+    scene = bpy.data.scenes.new("bare armature")
+    arm = rig.armature.copy()
+    arm.data = rig.armature.data.copy()
+    arm.animation_data_clear()
+    scene.collection.objects.link(arm)
+    for pb in arm.pose.bones:
+        for con in list(pb.constraints):
+            pb.constraints.remove(con)
+        pb.rotation_mode = "QUATERNION"
+    tongue = rig.tongue.copy()
+    for mod in list(tongue.modifiers):
+        if mod.type != "ARMATURE":
+            tongue.modifiers.remove(mod)
+    tongue.modifiers[0].object = arm
+    scene.collection.objects.link(tongue)
+    action = bpy.data.actions.new("bare armature")
+    arm.animation_data_create().action = action
+    frames = np.arange(1, n_frames + 1, dtype=np.float64)
+    for k, pb in enumerate(arm.pose.bones):
+        angle = 0.2 * np.sin(frames / 7.0 + k)
+        quat = [np.cos(angle / 2), np.sin(angle / 2), np.zeros_like(frames), np.zeros_like(frames)]
+        for i, values in enumerate(quat):
+            fc = _fcurve(action, arm, f'pose.bones["{pb.name}"].rotation_quaternion', i)
+            fc.keyframe_points.add(n_frames)
+            fc.keyframe_points.foreach_set("co", np.column_stack([frames, values]).ravel())
+            fc.update()
+    scene.frame_start, scene.frame_end = 1, n_frames
+    return scene
+
+
+def _fcurve(action, ob, path: str, index: int):
+    """An F-curve of ``action`` on ``ob`` (Blender 5.0 keeps them only in a slot's channel bag)."""
+    if hasattr(action, "fcurves"):
+        return action.fcurves.new(path, index=index)
+    from bpy_extras import anim_utils
+
+    slot = ob.animation_data.action_slot or action.slots.new(id_type="OBJECT", name=ob.name)
+    ob.animation_data.action_slot = slot
+    return anim_utils.action_ensure_channelbag_for_slot(action, slot).fcurves.new(path, index=index)
+
+
+def play(scene, n_frames: int) -> float:
+    """Seconds for ``frame_set`` over frames 1..n_frames."""
+    t0 = time.perf_counter()
+    for f in range(1, n_frames + 1):
+        scene.frame_set(f)
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tongue", type=int, default=10000, help="procedural tongue vertices")
     ap.add_argument("--jaw", type=int, default=7000, help="procedural mandible/maxilla vertices")
     ap.add_argument("--frames", type=int, default=2000, help="frames to play back")
     ap.add_argument("--blend", help="artimate model.blend: use its meshes instead of procedural ones")
+    ap.add_argument("--runs", type=int, default=5, help="playback runs of every variant, in turn")
     args = ap.parse_args()
 
     import bpy
 
     from ema_rig.ema_bvh.synth import synthetic_speaker
     from ema_rig.rigging.blender_coils import add_recording
+    from ema_rig.rigging.blender_collision import add_collision, find_collision
     from ema_rig.rigging.blender_rig import build_rig
     from ema_rig.rigging.spec import RigSpec
 
@@ -80,18 +140,42 @@ def main() -> None:
             t0 = time.perf_counter()
             rig = build_rig(coll, spec, meshes=meshes)
             times.append(time.perf_counter() - t0)
-        counts = {k: len(getattr(rig, k).data.vertices) for k in ("tongue", "mandible", "maxilla")}
-        best, mod_ms = np.inf, []
-        for run in range(3):
-            t0 = time.perf_counter()
-            for f in range(1, args.frames + 1):
-                scene.frame_set(f)
-                if run == 0 and f % 10 == 0:
-                    dg = bpy.context.evaluated_depsgraph_get()
-                    mods = rig.tongue.evaluated_get(dg).modifiers
-                    mod_ms.append([mods[0].execution_time * 1000, sum(m.execution_time for m in mods[1:]) * 1000])
-            best = min(best, time.perf_counter() - t0)
-        rows.append((collision, times, args.frames / best, np.median(mod_ms, axis=0)))
+        rows.append(times)
+    counts = {k: len(getattr(rig, k).data.vertices) for k in ("tongue", "mandible", "maxilla")}
+    t0 = time.perf_counter()
+    add_collision(rig, method="shrinkwrap")
+    add_collision(rig)
+    collision_s = time.perf_counter() - t0
+
+    # playback: the variants one after another in each run, so that the ratios share the machine's load
+    bare = bare_armature(bpy, rig, args.frames)
+    mod_ms: dict[str, list] = {}
+
+    def state(name: str) -> None:
+        if name == "shrinkwrap":
+            add_collision(rig, method="shrinkwrap")
+        elif name in ("collision", "no collision"):
+            if rig.tongue.get("ema_collision_method") != "project":
+                add_collision(rig)
+            for m in find_collision(rig):
+                m.show_viewport = name == "collision"
+
+    variants = ["bare armature", "no collision", "collision", "shrinkwrap"]
+    secs: dict[str, list[float]] = {v: [] for v in variants}
+    for run in range(args.runs):
+        for name in variants:
+            state(name)
+            sc = bare if name == "bare armature" else scene
+            secs[name].append(play(sc, args.frames))
+            if run == 0 and name != "bare armature":
+                ms = []
+                for f in range(1, args.frames + 1, 10):
+                    scene.frame_set(f)
+                    mods = rig.tongue.evaluated_get(bpy.context.evaluated_depsgraph_get()).modifiers
+                    ms.append([mods[0].execution_time * 1000,
+                               sum(m.execution_time for m in mods[1:] if m.show_viewport) * 1000])
+                mod_ms[name] = np.median(ms, axis=0)
+    state("collision")
 
     source = "model.blend" if args.blend else "procedural"
     print(f"meshes ({source}): tongue {counts['tongue']}, mandible {counts['mandible']}, "
@@ -102,11 +186,26 @@ def main() -> None:
     def line(label: str, values: list[str], target: str = "") -> None:
         print(f"| {label:<44} | {values[0]:>12} | {values[1]:>12} | {target:>8} |")
 
-    line("(b) build_rig, first call (s)", [f"{r[1][0]:.3f}" for r in rows])
-    line("(b) build_rig, median of next 3 (s)", [f"{np.median(r[1][1:]):.3f}" for r in rows], "<= 1")
-    line(f"(c) playback, {args.frames} frames (frames/s)", [f"{r[2]:.0f}" for r in rows], ">= 400")
-    line("  tongue armature modifier (ms/frame)", [f"{r[3][0]:.3f}" for r in rows])
-    line("  collision Shrinkwraps (ms/frame)", ["-", f"{rows[1][3][1]:.3f}"])
+    line("(b) build_rig, first call (s)", [f"{r[0]:.3f}" for r in rows])
+    line("(b) build_rig, median of next 3 (s)", [f"{np.median(r[1:]):.3f}" for r in rows], "<= 1")
+    line(f"(c) playback, {args.frames} frames (frames/s, best run)",
+         [f"{args.frames / min(secs[v]):.0f}" for v in ("no collision", "collision")], ">= 400")
+    line("  tongue armature modifier (ms/frame)", [f"{mod_ms[v][0]:.3f}" for v in ("no collision", "collision")])
+    line("  collision modifiers (ms/frame)", ["-", f"{mod_ms['collision'][1]:.3f}"])
+    print(f"\nadd_collision (Shrinkwrap stack, then the nodes' safe balls and tree): {collision_s:.3f} s")
+    print(f"\nplayback, {args.frames} frames, {args.runs} runs of every variant in turn "
+          "(frame time / the reference's in the same run: min / median):")
+    print(f"| {'variant':<30} | {'frames/s best':>13} | {'/ bare armature':>16} | {'/ no collision':>15} |")
+    print(f"|{'-' * 32}|{'-' * 15}|{'-' * 18}|{'-' * 17}|")
+    for name in variants:
+        a = np.array(secs[name])
+        r_bare = a / np.array(secs["bare armature"])
+        r_none = a / np.array(secs["no collision"])
+        label = {"collision": "collision (nodes, default)", "shrinkwrap": "collision (2 Shrinkwraps, old)"}.get(name, name)
+        print(f"| {label:<30} | {args.frames / a.min():>13.0f} | {r_bare.min():>7.2f} / {np.median(r_bare):>6.2f} |"
+              f" {r_none.min():>6.2f} / {np.median(r_none):>6.2f} |")
+    print("\nmedian modifier times (ms/frame, armature / collision): "
+          + ", ".join(f"{k} {v[0]:.3f} / {v[1]:.3f}" for k, v in mod_ms.items()))
 
 
 if __name__ == "__main__":
