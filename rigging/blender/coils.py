@@ -83,16 +83,21 @@ def objects_by_role(collection: bpy.types.Collection) -> dict[str, bpy.types.Obj
 
 # ----------------------------------------------------------------- removal
 def remove_collection_tree(collection: bpy.types.Collection) -> None:
-    """Delete a collection, its child collections, their objects and the actions/data only they used."""
+    """Delete a collection, its child collections, their objects and the actions, data and node groups
+    (the collision's Geometry Nodes) only they used."""
     colls = [collection, *collection.children_recursive]
     objects = {ob for c in colls for ob in c.objects}
     actions = {ob.animation_data.action for ob in objects if ob.animation_data and ob.animation_data.action}
     datas = {ob.data for ob in objects if ob.data is not None}
+    trees = {m.node_group for ob in objects for m in ob.modifiers if m.type == "NODES" and m.node_group is not None}
     for ob in objects:
         bpy.data.objects.remove(ob, do_unlink=True)
     for act in actions:
         if act.users == 0:
             bpy.data.actions.remove(act)
+    for tree in trees:
+        if tree.users == 0:
+            bpy.data.node_groups.remove(tree)
     for data in datas:
         pool = getattr(bpy.data, _DATA_POOLS.get(type(data).__name__, ""), None)
         if pool is not None and data.users == 0:

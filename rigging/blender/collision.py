@@ -1,26 +1,38 @@
-"""Keep the animated tongue out of the maxilla: Shrinkwraps after the Armature modifier, and their measurement.
+"""Keep the animated tongue out of the maxilla: a Geometry Nodes stage (or Shrinkwraps) after the Armature.
 
-:func:`add_collision` appends SHRINKWRAP modifiers (``wrap_mode='OUTSIDE'``,
-target = the rig's maxilla, ``offset_mm`` clearance) to the tongue.  Only
-vertices that the armature has put inside the maxilla (or closer than the
-offset) move; all others keep the armature's result.  No drivers, handlers or
-Python at playback: the rig stays a plain modifier stack.  Vertex groups:
-``EMA collision`` (within ``reach_mm`` of the maxilla at the bind pose) and
-``EMA collision facing`` (those whose normal points towards it).
+:func:`add_collision` appends, after the tongue's Armature modifier, the
+modifier(s) that push tongue vertices the armature has put inside the maxilla
+back out, ``offset_mm`` clear of it; all others keep the armature's result.
+No drivers, handlers or Python at playback: the rig stays a plain modifier
+stack.  Vertex groups: ``EMA collision`` (within ``reach_mm`` of the maxilla at
+the bind pose) and ``EMA collision facing`` (those whose normal points towards it).
 
-Methods (``method=``), measured in ``benchmarks/bench_collision.py``:
+Methods (``method=``), measured in ``benchmarks/bench_collision.py`` and
+``benchmarks/bench_rig.py``:
 
-* ``"project"`` (default): ``EMA collision project`` casts each facing vertex
-  back along its normal (negative direction, front faces culled: only a
-  vertex whose ray leaves the maxilla through a back face moves), so a tongue
-  pressed into the palate goes back the way it came, even through a thin
-  shell; then ``EMA collision`` casts the near vertices both ways along the
-  normal and takes the nearer exit (vertices under the teeth, odd normals);
-* ``"normal"``: the second stage alone;
+* ``"project"`` (default): one Geometry Nodes modifier (:mod:`.collision_nodes`)
+  doing the two stages of ``"shrinkwrap"`` below, but casting rays only for
+  vertices outside their *safe balls* (rest pose and ``poses`` poses of the
+  recording, evaluated here at build): about 1.5x cheaper to play back,
+  same penetration and coil following (the Shrinkwrap modifier casts for every
+  vertex of its group, every frame);
+* ``"shrinkwrap"``: the two PROJECT Shrinkwraps this replaces (the reference):
+  ``EMA collision project`` casts each facing vertex back along its normal
+  (negative direction, front faces culled: only a vertex whose ray leaves the
+  maxilla through a back face moves), so a tongue pressed into the palate goes
+  back the way it came, even through a thin shell; then ``EMA collision`` casts
+  the near vertices both ways along the normal and takes the nearer exit
+  (vertices under the teeth, odd normals);
+* ``"normal"``: the second Shrinkwrap alone;
 * ``"target"``: TARGET_PROJECT (nearest point, judged by smooth normals): as
   exact on thick meshes but about 10x slower, and it tunnels through thin shells;
 * ``"nearest"``: NEAREST_SURFACEPOINT: judges the side by the face normal at
   the nearest point, which fails at edges (residual depth, poor coil following).
+
+The groups, safe balls and node tree are made from the rig's meshes when the
+collision is added (the build does it); :func:`add_collision` again after
+changing the tongue or maxilla mesh.  Moving the armature or editing the
+animation needs nothing: the balls bound any motion.
 
 :func:`measure_penetration` steps the scene through the recording's samples and
 reports how deep the evaluated tongue's vertices lie inside the maxilla, by
@@ -32,24 +44,30 @@ side by pseudo-normals; "inside" for the open ArtiSynth maxilla is defined in
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import bpy
 import numpy as np
 
 from ...ema_bvh.errors import SettingsError
-from ..mesh.collision import MeshDistance, PenetrationTracker, penetration_summary
-from .anim import goto_frame
+from ..mesh.collision import MeshDistance
+from .anim import evaluated_vertices, goto_frame
+from .collision_nodes import PREFIX as ATTRIBUTE_PREFIX
+from .collision_nodes import ball_attribute, collision_tree, radius_attribute
 from .parts import mesh_triangles
+from .penetration import bvh_nearest
 
-__all__ = ["COLLISION_GROUP", "COLLISION_MODIFIER", "COLLISION_PROJECT_GROUP", "COLLISION_PROJECT_MODIFIER",
-           "METHODS", "MaxillaDepth", "add_collision", "find_collision", "measure_penetration", "remove_collision"]
+__all__ = ["CLEAR_MARGIN_MM", "COLLISION_GROUP", "COLLISION_MODIFIER", "COLLISION_PROJECT_GROUP",
+           "COLLISION_PROJECT_MODIFIER", "METHODS", "SAFE_POSES", "add_collision", "find_collision", "remove_collision"]
 
 COLLISION_MODIFIER = "EMA collision"
 COLLISION_GROUP = "EMA collision"
 COLLISION_PROJECT_MODIFIER = "EMA collision project"
 COLLISION_PROJECT_GROUP = "EMA collision facing"
-METHODS = ("project", "normal", "target", "nearest")
+METHODS = ("project", "shrinkwrap", "normal", "target", "nearest")
+#: The ``"project"`` filter's margin (mm) off each vertex's rest clearance (ArtiSynth's open maxilla needs some).
+CLEAR_MARGIN_MM = 1.0
+#: Poses of the recording (besides the rest pose) whose safe balls the ``"project"`` filter uses.
+SAFE_POSES = 2
 #: A bind pose with tongue vertices deeper than this inside the maxilla (mm) means meshes that do not fit.
 #: (The synthetic speaker with its maxilla 4 mm low overlaps 3.5 mm at rest: resolved; artimate's
 #: Tongue.ply under the procedural maxilla overlaps 4.9 mm: left.)
@@ -69,8 +87,10 @@ def _rest_normals(ob: bpy.types.Object) -> np.ndarray:
 
 
 def _groups(rig, reach_mm: float = 30.0, min_cos: float = 0.0, rest_overlap_mm: float = REST_OVERLAP_MM,
-            ) -> tuple[np.ndarray, np.ndarray, int]:
-    """Tongue vertices (near, facing) the maxilla at the bind pose (the unevaluated mesh), and how many are inside.
+            ) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, tuple]:
+    """Tongue vertices (near, facing) the maxilla at the bind pose (the unevaluated mesh), how many are inside,
+    every vertex's signed distance to the maxilla then (mm, negative inside, at most ``reach_mm``), and the
+    search used, ``(MeshDistance, nearest)`` (uncached), for more points.
 
     ``near``: the maxilla surface is within ``reach_mm``.  ``facing``: also the
     direction to the nearest maxilla point makes ``cos > min_cos`` with the
@@ -88,7 +108,7 @@ def _groups(rig, reach_mm: float = 30.0, min_cos: float = 0.0, rest_overlap_mm: 
     n = tn @ to_max[:3, :3].T
     xv, xf = _mesh_arrays(rig.maxilla)
     md = MeshDistance(xv / s, xf, max_distance_mm=reach_mm)
-    nearest = _bvh_nearest(md, cache=True)  # each part's search serves both the facing test and the depth
+    nearest = bvh_nearest(md, cache=True)  # each part's search serves the facing test, the depth, the clearance
     near = np.zeros(len(p), dtype=bool)
     facing = np.zeros(len(p), dtype=bool)
     for i in range(len(md.parts)):
@@ -99,9 +119,11 @@ def _groups(rig, reach_mm: float = 30.0, min_cos: float = 0.0, rest_overlap_mm: 
                                                              * np.linalg.norm(n[rows], axis=1), 1e-12)
         near[rows] = True
         facing[rows[cos > min_cos]] = True
-    depth = md.depth(p, nearest)
+    signed = md.signed_distance(p, nearest)
+    depth = np.maximum(-signed, 0.0)
     inside = depth > 0 if depth.max(initial=0.0) > rest_overlap_mm else np.zeros(len(p), dtype=bool)
-    return np.flatnonzero(near & ~inside), np.flatnonzero(facing & ~inside), int(inside.sum())
+    return (np.flatnonzero(near & ~inside), np.flatnonzero(facing & ~inside), int(inside.sum()),
+            np.minimum(signed, reach_mm), (md, bvh_nearest(md)))
 
 
 def find_collision(rig) -> list[bpy.types.Modifier]:
@@ -112,23 +134,34 @@ def find_collision(rig) -> list[bpy.types.Modifier]:
 
 
 def remove_collision(rig) -> bool:
-    """Remove the collision modifiers and vertex groups; True if there were any."""
+    """Remove the collision modifiers, their node group, vertex groups and attributes; True if there were any."""
     mods = find_collision(rig)
     for mod in mods:
+        tree = mod.node_group if mod.type == "NODES" else None
         rig.tongue.modifiers.remove(mod)
+        if tree is not None and tree.users == 0:
+            bpy.data.node_groups.remove(tree)
     if rig.tongue is not None:
         for name in (COLLISION_GROUP, COLLISION_PROJECT_GROUP):
             vg = rig.tongue.vertex_groups.get(name)
             if vg is not None:
                 rig.tongue.vertex_groups.remove(vg)
+        attrs = rig.tongue.data.attributes
+        for name in [a.name for a in attrs if a.name.startswith(ATTRIBUTE_PREFIX)]:
+            attrs.remove(attrs[name])
         rig.tongue.pop("ema_collision_method", None)
     return bool(mods)
 
 
-def _shrinkwrap(rig, name: str, group: str, idx: np.ndarray, offset_m: float) -> bpy.types.Modifier:
-    vg = rig.tongue.vertex_groups.new(name=group)
+def _group(rig, name: str, idx: np.ndarray) -> bpy.types.VertexGroup:
+    vg = rig.tongue.vertex_groups.new(name=name)
     if len(idx):
         vg.add(idx.tolist(), 1.0, "REPLACE")
+    return vg
+
+
+def _shrinkwrap(rig, name: str, group: str, idx: np.ndarray, offset_m: float) -> bpy.types.Modifier:
+    vg = _group(rig, group, idx)
     mod = rig.tongue.modifiers.new(name, "SHRINKWRAP")
     mod.target = rig.maxilla
     mod.vertex_group = vg.name
@@ -137,27 +170,118 @@ def _shrinkwrap(rig, name: str, group: str, idx: np.ndarray, offset_m: float) ->
     return mod
 
 
+def _pose_positions(rig, n_poses: int) -> list[np.ndarray]:
+    """Tongue vertex positions (its own space) the armature gives at ``n_poses`` samples spread over the recording.
+
+    Evaluated before the collision modifier exists; none without a recording collection.  The scene frame is restored.
+    """
+    from .rig_read import sample_frames
+
+    coll = getattr(rig, "recording_collection", None)
+    if coll is None or n_poses < 1:
+        return []
+    frames = np.asarray(sample_frames(coll), dtype=np.float64)
+    if not len(frames):
+        return []
+    picks = frames[np.unique(np.linspace(0, len(frames) - 1, n_poses + 2)[1:-1].round().astype(int))]
+    scene = bpy.context.scene
+    old = scene.frame_current + scene.frame_subframe
+    out = []
+    try:
+        for f in picks:
+            goto_frame(scene, float(f))
+            out.append(evaluated_vertices(rig.tongue, bpy.context.evaluated_depsgraph_get(), local=True))
+    finally:
+        goto_frame(scene, old)
+    return out
+
+
+FAR = 1e30  # a safe ball radius no vertex leaves (float32)
+
+
+def _safe_balls(rig, near: np.ndarray, signed_mm: np.ndarray, n_poses: int, reach_mm: float,
+                margin_mm: float, search: tuple) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(centres (V, 3) float32, radii (V,) float32) in the tongue's space: the rest pose, then ``n_poses`` poses.
+
+    A radius is the centre's distance to the maxilla surface (0 inside, ``reach_mm`` at most) less ``margin_mm``:
+    the vertex cannot be inside the maxilla while within it of the centre.  Vertices outside ``near`` get 0, but
+    ``FAR`` in the rest pose's ball (one ball test then also tells the near group).
+    """
+    s = rig.scale
+    me = rig.tongue.data
+    rest = np.empty(3 * len(me.vertices), np.float32)
+    me.vertices.foreach_get("co", rest)
+
+    def radii(signed: np.ndarray, outside: float = 0.0) -> np.ndarray:
+        r = np.full(len(me.vertices), outside, np.float32)
+        r[near] = np.maximum(np.minimum(signed, reach_mm) - margin_mm, 0.0) * s
+        return r
+
+    balls = [(rest.reshape(-1, 3), radii(signed_mm[near], FAR))]
+    poses = _pose_positions(rig, n_poses)
+    if poses:
+        to_max = np.array(rig.maxilla.matrix_world.inverted() @ rig.tongue.matrix_world)
+        md, nearest = search
+        for pos in poses:
+            p = (pos[near].astype(np.float64) @ to_max[:3, :3].T + to_max[:3, 3]) / s
+            balls.append((pos, radii(md.signed_distance(p, nearest))))
+    return balls
+
+
+def _same_space(a: bpy.types.Object, b: bpy.types.Object) -> bool:
+    return all(math.isclose(x, y, abs_tol=1e-9) for ra, rb in zip(a.matrix_world, b.matrix_world, strict=True)
+               for x, y in zip(ra, rb, strict=True))
+
+
+def _nodes(rig, near: np.ndarray, facing: np.ndarray, signed_mm: np.ndarray, offset: float, limit: float,
+           margin_mm: float, n_poses: int, reach_mm: float, search: tuple) -> bpy.types.Modifier:
+    """The Geometry Nodes collision (:mod:`.collision_nodes`): groups, safe balls, the modifier."""
+    s = rig.scale
+    _group(rig, COLLISION_PROJECT_GROUP, facing)
+    _group(rig, COLLISION_GROUP, near)
+    me = rig.tongue.data
+    balls = _safe_balls(rig, near, signed_mm, n_poses, reach_mm, margin_mm, search)
+    for k, (centre, radius) in enumerate(balls):
+        me.attributes.new(ball_attribute(k), "FLOAT_VECTOR", "POINT").data.foreach_set("vector", centre.ravel())
+        me.attributes.new(radius_attribute(k), "FLOAT", "POINT").data.foreach_set("value", radius)
+    tree = collision_tree(f"{COLLISION_MODIFIER} {rig.tongue.name}", rig.maxilla, facing_group=COLLISION_PROJECT_GROUP,
+                          near_group=COLLISION_GROUP, offset=offset * s, limit=limit * s, balls=len(balls),
+                          same_space=_same_space(rig.tongue, rig.maxilla))
+    try:
+        mod = rig.tongue.modifiers.new(COLLISION_MODIFIER, "NODES")
+        mod.node_group = tree
+    except BaseException:
+        bpy.data.node_groups.remove(tree)
+        raise
+    return mod
+
+
 def add_collision(rig, *, offset_mm: float = 0.25, method: str = "project", reach_mm: float = 15.0,
-                  limit_mm: float = 20.0, rest_overlap_mm: float = REST_OVERLAP_MM) -> list[bpy.types.Modifier]:
-    """Append the Shrinkwrap(s) that keep the tongue ``offset_mm`` outside the maxilla, after the Armature.
+                  limit_mm: float = 20.0, rest_overlap_mm: float = REST_OVERLAP_MM,
+                  margin_mm: float = CLEAR_MARGIN_MM, poses: int = SAFE_POSES) -> list[bpy.types.Modifier]:
+    """Append the modifier(s) that keep the tongue ``offset_mm`` outside the maxilla, after the Armature.
 
     Vertex groups: ``EMA collision`` = tongue vertices within ``reach_mm`` of
     the maxilla at the bind pose, ``EMA collision facing`` = those of them that
     face it (normal within 90° of the way to it).  ``limit_mm``: the longest
     push of a projection (deeper vertices stay); ``rest_overlap_mm``: see
-    :func:`_groups` (a note on ``rig.notes`` tells).  Existing collision modifiers
-    are replaced.  Returns the new modifiers, in stack order.  Raises ValueError
-    without a tongue or maxilla, for an unknown method or a negative offset.
+    :func:`_groups` (a note on ``rig.notes`` tells); ``margin_mm``: how much
+    the ``"project"`` filter takes off each vertex's rest clearance.  Existing
+    collision modifiers are replaced.  Returns the new modifiers, in stack
+    order.  Raises SettingsError without a tongue or maxilla, for an unknown
+    method or a negative offset or margin.
     """
     if method not in METHODS:
         raise SettingsError(f"collision method must be one of {', '.join(METHODS)}, got {method!r}")
-    offset, limit = float(offset_mm), float(limit_mm)
-    if not math.isfinite(offset) or offset < 0 or not math.isfinite(limit) or limit <= 0:
-        raise SettingsError(f"need offset_mm >= 0 and limit_mm > 0, got {offset_mm!r} and {limit_mm!r}")
+    offset, limit, margin = float(offset_mm), float(limit_mm), float(margin_mm)
+    if (not math.isfinite(offset) or offset < 0 or not math.isfinite(limit) or limit <= 0
+            or not math.isfinite(margin) or margin < 0):
+        raise SettingsError(f"need offset_mm >= 0, limit_mm > 0 and margin_mm >= 0, got {offset_mm!r}, {limit_mm!r}"
+                         f" and {margin_mm!r}")
     if rig.tongue is None or rig.maxilla is None:
         raise SettingsError("the rig has no tongue or no maxilla to collide")
     remove_collision(rig)
-    near, facing, inside = _groups(rig, reach_mm, rest_overlap_mm=rest_overlap_mm)
+    near, facing, inside, signed, search = _groups(rig, reach_mm, rest_overlap_mm=rest_overlap_mm)
     if inside:
         note = (f"{inside} tongue vertices lie inside the maxilla at the bind pose, some over {rest_overlap_mm:g} mm "
                 "(the meshes do not fit): the collision leaves them")
@@ -165,18 +289,20 @@ def add_collision(rig, *, offset_mm: float = 0.25, method: str = "project", reac
         old = str(rig.collection.get("ema_rig_notes", ""))
         rig.collection["ema_rig_notes"] = f"{old}\n{note}" if old else note
     s = rig.scale
-    mods = []
+    rig.tongue["ema_collision_method"] = method  # modifiers carry no custom properties
     if method == "project":
+        return [_nodes(rig, near, facing, signed, offset, limit, margin, int(poses), reach_mm, search)]
+    mods = []
+    if method == "shrinkwrap":
         mod = _shrinkwrap(rig, COLLISION_PROJECT_MODIFIER, COLLISION_PROJECT_GROUP, facing, offset * s)
         _project(mod, negative=True, positive=False, limit=limit * s)  # back the way the surface came
         mods.append(mod)
     mod = _shrinkwrap(rig, COLLISION_MODIFIER, COLLISION_GROUP, near, offset * s)
-    if method in ("project", "normal"):
+    if method in ("shrinkwrap", "normal"):
         _project(mod, negative=True, positive=True, limit=limit * s)  # the nearer exit along the normal
     else:
         mod.wrap_method = "NEAREST_SURFACEPOINT" if method == "nearest" else "TARGET_PROJECT"
     mods.append(mod)
-    rig.tongue["ema_collision_method"] = method  # modifiers carry no custom properties
     return mods
 
 
@@ -189,101 +315,3 @@ def _project(mod: bpy.types.Modifier, *, negative: bool, positive: bool, limit: 
     mod.project_limit = limit
 
 
-
-def _bvh_nearest(md: MeshDistance, cache: bool = False):
-    """``nearest(part, points)`` by mathutils' BVH tree (exact), for points within reach of the part.
-
-    ``cache``: a repeated call with the same part and the same points array
-    returns the previous answer.
-    """
-    from mathutils.bvhtree import BVHTree
-
-    trees = [BVHTree.FromPolygons(p.vertices.tolist(), p.faces.tolist(), all_triangles=True) for p in md.parts]
-    reach = md.max_distance  # as the exact search: farther points have no nearest point
-    memo: dict[int, tuple[tuple, np.ndarray, np.ndarray]] = {}
-
-    def nearest(i: int, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        key = (p.__array_interface__["data"][0], p.shape, p.strides)  # a view of the same points counts as same
-        if cache and i in memo and memo[i][0] == key:
-            return memo[i][1], memo[i][2]
-        find = trees[i].find_nearest
-        flat: list[float] = []
-        index: list[int] = []
-        for q in p.tolist():  # one C call per point: the loop body is kept minimal
-            loc, _, k, _ = find(q, reach)
-            if loc is None:
-                flat += (0.0, 0.0, 0.0)
-                index.append(-1)
-            else:
-                flat.extend(loc)
-                index.append(k)
-        cp = np.array(flat, dtype=np.float64).reshape(-1, 3)
-        tri = np.array(index, dtype=np.int64)
-        if cache:
-            memo[i] = (key, cp, tri)
-        return cp, tri
-
-    return nearest
-
-
-class MaxillaDepth:
-    """Penetration depth (mm) of the rig's evaluated tongue vertices into its maxilla, one frame after another.
-
-    Call it once per frame, in frame order (it tracks how far each vertex has
-    moved to skip vertices that cannot have reached the maxilla,
-    :class:`..mesh.collision.PenetrationTracker`).  The maxilla is taken to have a
-    rigid, unscaled transform.
-    """
-
-    def __init__(self, rig, *, max_distance_mm: float = 25.0) -> None:
-        self.rig = rig
-        xv, xf = _mesh_arrays(rig.maxilla)
-        self.mesh = MeshDistance(xv / rig.scale, xf, max_distance_mm=max_distance_mm)
-        self.tracker = PenetrationTracker(self.mesh, _bvh_nearest(self.mesh))
-        self._buf: np.ndarray | None = None
-
-    def __call__(self, depsgraph) -> np.ndarray:
-        """Depth ``(V,)`` of every tongue vertex at the current frame (0 outside)."""
-        ev = self.rig.tongue.evaluated_get(depsgraph)
-        pos = ev.data.attributes["position"].data
-        if self._buf is None or len(self._buf) != 3 * len(pos):
-            self._buf = np.empty(3 * len(pos), np.float32)
-        pos.foreach_get("vector", self._buf)
-        m = np.array(self.rig.maxilla.matrix_world.inverted() @ ev.matrix_world)
-        p = (self._buf.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]) / self.rig.scale
-        return self.tracker.depth(p)
-
-
-def measure_penetration(rig, frames: Sequence[float] | np.ndarray | None = None, *,
-                        tolerance_mm: float = 1e-3, max_distance_mm: float = 25.0) -> dict:
-    """How deep the evaluated tongue enters the maxilla at each frame (scene frames with subframes, mm).
-
-    ``frames`` None: every sample of the rig's recording.  Returns
-    ``frames_with_penetration_share`` (deepest vertex > ``tolerance_mm``),
-    ``max_depth_mm``, ``per_frame_max (F,)``, ``per_frame_count (F,)`` (vertices
-    inside) and ``frames``.  The scene frame is restored.
-    """
-    from .rig_read import sample_frames
-
-    scene = bpy.context.scene
-    if frames is None:
-        coll = getattr(rig, "recording_collection", None)
-        if coll is None:
-            raise SettingsError("the rig is not inside a recording collection; pass frames")
-        frames = sample_frames(coll)
-    frames = np.asarray(frames, dtype=np.float64).ravel()
-    measure = MaxillaDepth(rig, max_distance_mm=max_distance_mm)
-    old = scene.frame_current + scene.frame_subframe
-    worst = np.zeros(len(frames))
-    count = np.zeros(len(frames), dtype=np.int64)
-    try:
-        for k, f in enumerate(frames):
-            goto_frame(scene, float(f))
-            depth = measure(bpy.context.evaluated_depsgraph_get())
-            worst[k] = depth.max() if len(depth) else 0.0
-            count[k] = int(np.count_nonzero(depth > tolerance_mm))
-    finally:
-        goto_frame(scene, old)
-    out = penetration_summary(worst, tolerance_mm)
-    out.update(per_frame_max=worst, per_frame_count=count, frames=frames)
-    return out

@@ -202,7 +202,8 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
         vert_pos = np.empty((len(idx), len(order), 3))
         depth = None
         if penetration and rig.maxilla is not None:
-            from .collision import MaxillaDepth, find_collision
+            from .collision import find_collision
+            from .penetration import MaxillaDepth
 
             measure, depth = MaxillaDepth(rig), np.zeros(len(idx))
         for k, i in enumerate(idx):

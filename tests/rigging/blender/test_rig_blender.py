@@ -23,7 +23,7 @@ from ema_rig.rigging.plan.spec import RigSpec
 pytestmark = pytest.mark.blender
 
 SYN_ROLES = {"T1": "tongue_tip", "T2": "tongue_blade", "T3": "tongue_dorsum", "jaw": "jaw"}
-POOLS = ("objects", "meshes", "curves", "armatures", "actions", "collections")
+POOLS = ("objects", "meshes", "curves", "armatures", "actions", "collections", "node_groups")
 
 
 @pytest.fixture
@@ -351,6 +351,12 @@ def test_failed_build_leaves_scene_unchanged(bpy, br, synth3, tmp_path, monkeypa
         br.build_rig(coll)
     with pytest.raises(RuntimeError, match="middle"):
         br.build_rig(rec.frames(slice(0, 50)))  # a Recording: its collection goes too
+    monkeypatch.undo()
+    from ema_rig.rigging.blender import collision_nodes
+
+    monkeypatch.setattr(collision_nodes, "_set_moved", boom)  # the collision's node group half built
+    with pytest.raises(RuntimeError, match="middle"):
+        br.build_rig(coll)
     assert _counts(bpy) == before
     assert scene.frame_current == 12 and bpy.context.mode == "OBJECT"
     assert br.find_rig(coll).tongue == old.tongue and old.tongue.name == "EMA tongue"

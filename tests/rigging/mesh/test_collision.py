@@ -146,6 +146,13 @@ def bc(bpy):
     return blender_collision
 
 
+@pytest.fixture
+def pen(bpy):
+    from ema_rig.rigging.blender import penetration
+
+    return penetration
+
+
 def _following(rig, samples) -> float:
     """Min per-axis r of each tongue coil vs its followed vertex (the rig evaluation, on those sample indices)."""
     from ema_rig.rigging.blender.evaluate import evaluate_rig
@@ -154,7 +161,7 @@ def _following(rig, samples) -> float:
     return min(r for c in coils.values() for r in c["r"] if r is not None)
 
 
-def test_collision_removes_penetration(bpy, bc):
+def test_collision_removes_penetration(bpy, bc, pen):
     from ema_rig.rigging.blender.rig import build_rig
 
     rec, truth = synthetic_speaker(duration_s=2.0, head_motion=False)  # head frame = world, incisor at 0
@@ -162,28 +169,77 @@ def test_collision_removes_penetration(bpy, bc):
     maxilla = procedural_maxilla(-low, truth.palate - low)
     rig = build_rig(rec, RigSpec.from_recording(rec, collision=False), meshes={"maxilla": maxilla})
     assert [m.type for m in rig.tongue.modifiers] == ["ARMATURE"]
-    before = bc.measure_penetration(rig)
+    before = pen.measure_penetration(rig)
     assert len(before["frames"]) == rec.n_frames and before["per_frame_max"].shape == (rec.n_frames,)
     assert before["frames_with_penetration_share"] > 0.3 and before["max_depth_mm"] > 1.0  # a real test case
     samples = np.arange(0, rec.n_frames, 5)
     r_before = _following(rig, samples)
 
     mods = bc.add_collision(rig)
-    assert [m.type for m in rig.tongue.modifiers] == ["ARMATURE", "SHRINKWRAP", "SHRINKWRAP"]
-    assert all(m.target == rig.maxilla and m.wrap_mode == "OUTSIDE" for m in mods)
-    assert bc.find_collision(rig) == mods
+    assert [m.type for m in rig.tongue.modifiers] == ["ARMATURE", "NODES"]
+    assert bc.find_collision(rig) == mods and rig.tongue["ema_collision_method"] == "project"
+    assert any(n.bl_idname == "GeometryNodeObjectInfo" and n.inputs["Object"].default_value == rig.maxilla
+               for n in mods[0].node_group.nodes)
     groups = {g.name: g.index for g in rig.tongue.vertex_groups}
     members = {name: sum(1 for v in rig.tongue.data.vertices for g in v.groups if g.group == index)
                for name, index in groups.items() if name.startswith("EMA collision")}
     assert 0 < members[bc.COLLISION_PROJECT_GROUP] <= members[bc.COLLISION_GROUP] < len(rig.tongue.data.vertices)
-    after = bc.measure_penetration(rig)
+    after = pen.measure_penetration(rig)
     print(f"\nsynthetic, maxilla {DROP_MM} mm low: before {before['frames_with_penetration_share']:.1%} of samples,"
           f" {before['max_depth_mm']:.2f} mm; after {after['frames_with_penetration_share']:.1%},"
           f" {after['max_depth_mm']:.3f} mm")
     assert after["frames_with_penetration_share"] <= 0.01 and after["max_depth_mm"] <= 0.5
     assert _following(rig, samples) >= r_before - 0.01
+    tree = mods[0].node_group.name
     assert bc.remove_collision(rig) and [m.type for m in rig.tongue.modifiers] == ["ARMATURE"]
     assert bc.COLLISION_GROUP not in rig.tongue.vertex_groups
+    assert tree not in bpy.data.node_groups
+    assert not [a.name for a in rig.tongue.data.attributes if a.name.startswith("ema_collision_")]
+
+
+def _evaluated(bpy, rig, frames) -> np.ndarray:
+    from ema_rig.rigging.blender.anim import evaluated_vertices, goto_frame
+
+    out = []
+    for f in frames:
+        goto_frame(bpy.context.scene, float(f))
+        out.append(evaluated_vertices(rig.tongue, bpy.context.evaluated_depsgraph_get(), local=True))
+    return np.array(out, dtype=np.float64)
+
+
+def test_nodes_collision_moves_what_the_shrinkwraps_move(bpy, bc):
+    """The Geometry Nodes collision (default) puts the tongue where the two Shrinkwraps put it, sample by sample.
+
+    The safe-ball filter skips the rays of vertices that cannot be inside: no vertex the Shrinkwraps move is
+    left; the rare differences are vertices the armature puts on the surface itself (within a micrometre),
+    which either side of it resolves.
+    """
+    from ema_rig.rigging.blender.rig import build_rig
+    from ema_rig.rigging.blender.rig_read import sample_frames
+
+    rec, truth = synthetic_speaker(duration_s=2.0, head_motion=False)
+    low = np.array([0.0, 0.0, DROP_MM])
+    rig = build_rig(rec, RigSpec.from_recording(rec, collision=False),
+                    meshes={"maxilla": procedural_maxilla(-low, truth.palate - low)})
+    frames = sample_frames(rig.recording_collection)[::2]
+    armature = _evaluated(bpy, rig, frames)
+    bc.add_collision(rig, method="shrinkwrap")
+    assert [m.type for m in rig.tongue.modifiers] == ["ARMATURE", "SHRINKWRAP", "SHRINKWRAP"]
+    ref = _evaluated(bpy, rig, frames)
+    mods = bc.add_collision(rig)
+    assert [m.type for m in rig.tongue.modifiers] == ["ARMATURE", "NODES"] and len(mods) == 1
+    attrs = {a.name for a in rig.tongue.data.attributes if a.name.startswith("ema_collision_")}
+    assert attrs == {f"ema_collision_{kind}{k}" for kind in ("ball", "radius") for k in range(1 + bc.SAFE_POSES)}
+    got = _evaluated(bpy, rig, frames)
+    moved_ref = np.linalg.norm(ref - armature, axis=2) > 1e-9
+    moved = np.linalg.norm(got - armature, axis=2) > 1e-9
+    assert moved_ref.sum() > 1000  # a real test: the tongue presses into the lowered palate
+    np.testing.assert_array_equal(moved, moved_ref)
+    diff = np.linalg.norm(got - ref, axis=2) / rig.scale
+    assert np.mean(diff[moved_ref] < 1e-4) > 0.99 and diff.max() <= 0.3  # mm; at most about the offset
+    # the filter holds for any motion: without the recording's poses (rest pose only) nothing changes
+    bc.add_collision(rig, poses=0)
+    np.testing.assert_allclose(_evaluated(bpy, rig, frames), got, atol=1e-9)
 
 
 def test_build_rig_collision_flag_and_failure(bpy, bc, monkeypatch):
@@ -191,8 +247,7 @@ def test_build_rig_collision_flag_and_failure(bpy, bc, monkeypatch):
 
     rec = synthetic_speaker(duration_s=0.5)[0]
     rig = blender_rig.build_rig(rec, RigSpec.from_recording(rec, markers=False))
-    assert [m.name for m in rig.tongue.modifiers] == ["EMA tongue rig", bc.COLLISION_PROJECT_MODIFIER,
-                                                      bc.COLLISION_MODIFIER]
+    assert [m.name for m in rig.tongue.modifiers] == ["EMA tongue rig", bc.COLLISION_MODIFIER]
     coll = next(c for c in bpy.data.collections if rig.collection.name in c.children)
     assert rig.spec.collision and blender_rig.find_rig(coll).spec.collision
     off = blender_rig.build_rig(rec, RigSpec.from_recording(rec, markers=False, collision=False))
@@ -213,7 +268,7 @@ def test_build_rig_collision_flag_and_failure(bpy, bc, monkeypatch):
         bc.add_collision(rig, method="magic")
 
 
-def test_measure_on_a_hand_made_case(bpy, bc):
+def test_measure_on_a_hand_made_case(bpy, bc, pen):
     """Tongue vertices placed 2 mm (and 0.5 mm) inside a box 'maxilla': measured as such, frame by frame."""
     from ema_rig.rigging.blender import parts
 
@@ -230,15 +285,15 @@ def test_measure_on_a_hand_made_case(bpy, bc):
     tongue.keyframe_insert("location", frame=1)
     tongue.location = (0.0, 0.0, 0.005)  # frame 3: 5 mm up, the first vertex now outside the box
     tongue.keyframe_insert("location", frame=3)
-    m = bc.measure_penetration(rig, [1, 2, 3])
+    m = pen.measure_penetration(rig, [1, 2, 3])
     np.testing.assert_allclose(m["per_frame_max"], [2.0, 0.5, 0.5], atol=1e-4)  # frame 2: 2.5 mm up
     np.testing.assert_array_equal(m["per_frame_count"], [2, 1, 1])
     assert m["frames_with_penetration_share"] == 1.0 and m["max_depth_mm"] == pytest.approx(2.0, abs=1e-4)
     with pytest.raises(ValueError, match="recording"):
-        bc.measure_penetration(rig)
+        pen.measure_penetration(rig)
 
 
-def test_evaluation_reports_penetration(bpy, bc):
+def test_evaluation_reports_penetration(bpy, bc, pen):
     """``evaluate_rig`` measures the penetration in its own pass, equal to ``measure_penetration`` on those samples."""
     from ema_rig.rigging.blender.evaluate import evaluate_rig
     from ema_rig.rigging.blender.rig import build_rig
@@ -249,14 +304,14 @@ def test_evaluation_reports_penetration(bpy, bc):
     rig = build_rig(rec, RigSpec.from_recording(rec, collision=False),
                     meshes={"maxilla": procedural_maxilla(-low, truth.palate - low)})
     res = evaluate_rig(rig, frames=60)
-    pen = res["palate_penetration"]
-    assert pen["collision"] is False and pen["tolerance_mm"] == 1e-3
+    got = res["palate_penetration"]
+    assert got["collision"] is False and got["tolerance_mm"] == 1e-3
     from ema_rig.rigging.blender.evaluate import sample_rig
 
     frames = sample_rig(rig, frames=60, penetration=False).scene_frames
-    ref = bc.measure_penetration(rig, frames)
-    assert pen["samples_share"] == pytest.approx(ref["frames_with_penetration_share"]) and pen["samples_share"] > 0.3
-    assert pen["max_depth_mm"] == pytest.approx(ref["max_depth_mm"], abs=1e-6) and pen["max_depth_mm"] > 1.0
+    ref = pen.measure_penetration(rig, frames)
+    assert got["samples_share"] == pytest.approx(ref["frames_with_penetration_share"]) and got["samples_share"] > 0.3
+    assert got["max_depth_mm"] == pytest.approx(ref["max_depth_mm"], abs=1e-6) and got["max_depth_mm"] > 1.0
     assert "palate_penetration" not in evaluate_rig(rig, frames=10, penetration=False)
     assert "inside the maxilla in" in format_result(res)[-1] and "collision off" in format_result(res)[-1]
     bc.add_collision(rig)
@@ -264,7 +319,7 @@ def test_evaluation_reports_penetration(bpy, bc):
     assert after["collision"] is True and after["samples_share"] <= 0.01 and after["max_depth_mm"] <= 0.5
 
 
-def test_blender_nearest_agrees_with_exact(bpy, bc):
+def test_blender_nearest_agrees_with_exact(bpy, bc, pen):
     """The BVH-tree search used in Blender finds what the exact numpy search finds, vertices and far points too."""
     v, f = procedural_maxilla(np.zeros(3))
     md = MeshDistance(v, f, max_distance_mm=15.0)
@@ -272,7 +327,7 @@ def test_blender_nearest_agrees_with_exact(bpy, bc):
     pts = np.vstack([rng.uniform(v.min(axis=0) - 5, v.max(axis=0) + 5, (400, 3)),
                      v[rng.integers(0, len(v), 100)] + rng.normal(0, 2.0, (100, 3))])  # nearest often a vertex
     exact = md.signed_distance(pts)
-    found = md.signed_distance(pts, bc._bvh_nearest(md))
+    found = md.signed_distance(pts, pen.bvh_nearest(md))
     finite = np.isfinite(exact)
     assert finite.sum() > 300 and (exact < 0).sum() > 20
     np.testing.assert_array_equal(np.isfinite(found), finite)
