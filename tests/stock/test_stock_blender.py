@@ -146,6 +146,27 @@ def test_drag_and_drop_takes_every_recording_format(ext):
     assert bpy.types.EMA_FH_bvh.bl_file_extensions == ".bvh"
 
 
+def test_the_collision_keeps_the_tongue_out_in_this_blender(scene):
+    """The Geometry Nodes collision works in this Blender's node system: the synthetic speaker with its maxilla
+    4 mm low (the tongue presses in) goes from over a third of the samples inside to almost none."""
+    import numpy as np
+
+    synth = importlib.import_module(f"{MODULE}.ema_bvh.synth")
+    procedural = importlib.import_module(f"{MODULE}.rigging.geometry.procedural")
+    spec_mod = importlib.import_module(f"{MODULE}.rigging.plan.spec")
+    rig_mod = importlib.import_module(f"{MODULE}.rigging.blender.rig")
+    pen = importlib.import_module(f"{MODULE}.rigging.blender.penetration")
+    rec, truth = synth.synthetic_speaker(duration_s=1.0, head_motion=False)
+    low = np.array([0.0, 0.0, 4.0])
+    meshes = {"maxilla": procedural.procedural_maxilla(-low, truth.palate - low)}
+    shares = {}
+    for collision in (False, True):
+        rig = rig_mod.build_rig(rec, spec_mod.RigSpec.from_recording(rec, collision=collision), meshes=meshes)
+        shares[collision] = pen.measure_penetration(rig)["frames_with_penetration_share"]
+        rig_mod.remove_rig(rig.recording_collection)
+    assert shares[False] > 0.3 and shares[True] <= 0.01, shares
+
+
 # --------------------------------------------------------------------- the whole job on MOCHA and AG501
 JOBS = [("mocha/fsew0_001_reconstructed_binary.ema", "mocha", "mocha/fsew0_001.lab"),
         ("ag501/0021.pos", "ag501-reidy", None)]
