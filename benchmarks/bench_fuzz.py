@@ -39,7 +39,7 @@ TIME_LIMIT_S = 1.0
 
 
 def _corpus():
-    spec = importlib.util.spec_from_file_location("fuzz_corpus", ROOT / "tests" / "fuzz_corpus.py")
+    spec = importlib.util.spec_from_file_location("fuzz_corpus", ROOT / "tests" / "ema_bvh" / "fuzz_corpus.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

@@ -67,7 +67,7 @@ def _browser_shot(page: Path, tmp: Path) -> Path | None:
     if not (chromium and node and (modules / "playwright-core").is_dir()):
         print("no chromium/playwright-core: web_page.png not made", file=sys.stderr)
         return None
-    subprocess.run([node, str(ROOT / "tests" / "web_check.mjs"), chromium, str(page), str(tmp)], check=True,
+    subprocess.run([node, str(ROOT / "tests" / "rigging" / "outputs" / "web_check.mjs"), chromium, str(page), str(tmp)], check=True,
                    capture_output=True, env={**os.environ, "EMA_NODE_MODULES": str(modules)})
     full = tmp / "t1.5.png"
     from matplotlib.image import imread, imsave
