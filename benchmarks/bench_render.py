@@ -28,6 +28,7 @@ from pathlib import Path
 def per_frame(tmp: Path, frames: int) -> list[tuple[str, float]]:
     from ema_rig.ema_bvh.synth import synthetic_recording
     from ema_rig.rigging.blender import render
+    from ema_rig.rigging.blender.render_tracks import add_audio, add_data_strip
     from ema_rig.rigging.blender.scene import build_scene, new_scene
     from ema_rig.rigging.cli.render import quiet_stdout
 
@@ -61,10 +62,10 @@ def with_strip(tmp: Path, frames: int) -> list[tuple[str, float]]:
         render.set_fps(scene, 25)
         _, rig = build_scene(rec, None, name="bench", scene=scene)
         setup = render.setup_render(scene, rig, resolution=(640, 360), render_aa="FXAA", composite=strip or None)
-        render.add_audio(setup, wav)
+        add_audio(setup, wav)
         start = time.perf_counter()
         if strip:
-            render.add_data_strip(setup, rec, ["waveform", "T1.z", "jaw"], wav=wav, labels=labels, folder=tmp)
+            add_data_strip(setup, rec, ["waveform", "T1.z", "jaw"], wav=wav, labels=labels, folder=tmp)
         drawn = time.perf_counter() - start
         with quiet_stdout(True):
             result = render.render_video(setup, tmp / f"strip_{strip}.mp4")
