@@ -49,6 +49,7 @@ def with_strip(tmp: Path, frames: int) -> list[tuple[str, float]]:
     from ema_rig.ema_bvh.synth import synthetic_speaker
     from ema_rig.ema_bvh.synth_audio import synthetic_audio, write_wav
     from ema_rig.rigging.blender import render
+    from ema_rig.rigging.blender.render_tracks import add_audio, add_data_strip
     from ema_rig.rigging.blender.scene import build_scene, new_scene
     from ema_rig.rigging.cli.render import quiet_stdout
 
