@@ -151,17 +151,20 @@ def fcurve_keys(ob: bpy.types.Object, data_path: str, index: int = 0) -> np.ndar
 
 
 def evaluated_vertices(ob: bpy.types.Object, depsgraph: Any, *, relative_to: bpy.types.Object | None = None,
-                       buf: np.ndarray | None = None, local: bool = False) -> np.ndarray:
+                       buf: np.ndarray | None = None, local: bool = False,
+                       index: np.ndarray | None = None) -> np.ndarray:
     """Vertex positions ``(V, 3)`` float64 of ``ob``'s evaluated mesh (after its modifiers) at the
     current frame, in world space, in ``relative_to``'s local space, or (``local``) in ``ob``'s own;
-    one bulk read into ``buf`` (float32, 3·V, reused when given)."""
+    one bulk read into ``buf`` (float32, 3·V, reused when given).  ``index``: only these vertices are
+    converted and transformed (the read is one call either way)."""
     ev = ob.evaluated_get(depsgraph)
     pos = ev.data.attributes["position"].data
     if buf is None or len(buf) != 3 * len(pos):
         buf = np.empty(3 * len(pos), dtype=np.float32)
     pos.foreach_get("vector", buf)
+    v = buf.reshape(-1, 3) if index is None else buf.reshape(-1, 3)[index]
     if local:
-        return buf.reshape(-1, 3).astype(np.float64)
+        return v.astype(np.float64)
     m = ev.matrix_world if relative_to is None else relative_to.matrix_world.inverted() @ ev.matrix_world
     m = np.array(m, dtype=np.float64)
-    return buf.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
+    return v.astype(np.float64) @ m[:3, :3].T + m[:3, 3]

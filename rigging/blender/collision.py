@@ -177,7 +177,7 @@ def _pose_positions(rig, n_poses: int) -> list[np.ndarray]:
     """
     from .rig_read import sample_frames
 
-    coll = getattr(rig, "recording_collection", None)
+    coll = rig.recording_collection
     if coll is None or n_poses < 1:
         return []
     frames = np.asarray(sample_frames(coll), dtype=np.float64)

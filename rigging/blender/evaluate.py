@@ -209,7 +209,7 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
         for k, i in enumerate(idx):
             goto_frame(scene, float(all_frames[i]))
             coil_pos[k] = [ob.matrix_world.translation[:] for ob in coil_obs]
-            vert_pos[k, :len(tongue_idx)] = evaluated_vertices(tongue, depsgraph)[tongue_idx]
+            vert_pos[k, :len(tongue_idx)] = evaluated_vertices(tongue, depsgraph, index=tongue_idx)
             if with_jaw:
                 mj = np.array(mandible.matrix_world)
                 vert_pos[k, -1] = mj[:3, :3] @ jaw_local + mj[:3, 3]

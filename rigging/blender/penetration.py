@@ -9,7 +9,7 @@ import numpy as np
 
 from ...ema_bvh.errors import SettingsError
 from ..mesh.collision import MeshDistance, PenetrationTracker, penetration_summary
-from .anim import goto_frame
+from .anim import evaluated_vertices, goto_frame
 from .parts import mesh_triangles
 
 __all__ = ["MaxillaDepth", "bvh_nearest", "measure_penetration"]
@@ -65,17 +65,10 @@ class MaxillaDepth:
         xv, xf = mesh_triangles(rig.maxilla.data)
         self.mesh = MeshDistance(xv / rig.scale, xf, max_distance_mm=max_distance_mm)
         self.tracker = PenetrationTracker(self.mesh, bvh_nearest(self.mesh))
-        self._buf: np.ndarray | None = None
 
     def __call__(self, depsgraph) -> np.ndarray:
         """Depth ``(V,)`` of every tongue vertex at the current frame (0 outside)."""
-        ev = self.rig.tongue.evaluated_get(depsgraph)
-        pos = ev.data.attributes["position"].data
-        if self._buf is None or len(self._buf) != 3 * len(pos):
-            self._buf = np.empty(3 * len(pos), np.float32)
-        pos.foreach_get("vector", self._buf)
-        m = np.array(self.rig.maxilla.matrix_world.inverted() @ ev.matrix_world)
-        p = (self._buf.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]) / self.rig.scale
+        p = evaluated_vertices(self.rig.tongue, depsgraph, relative_to=self.rig.maxilla) / self.rig.scale
         return self.tracker.depth(p)
 
 
@@ -92,7 +85,7 @@ def measure_penetration(rig, frames: Sequence[float] | np.ndarray | None = None,
 
     scene = bpy.context.scene
     if frames is None:
-        coll = getattr(rig, "recording_collection", None)
+        coll = rig.recording_collection
         if coll is None:
             raise SettingsError("the rig is not inside a recording collection; pass frames")
         frames = sample_frames(coll)

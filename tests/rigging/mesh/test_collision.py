@@ -279,7 +279,8 @@ def test_measure_on_a_hand_made_case(bpy, bc, pen):
     box = parts.new_mesh_object("box", "maxilla", "hand", BOX[0] * s, BOX[1], coll, created, smooth=False)
     pts = np.array([[0, 0, 8.0], [30, 0, 0], [0, 9.5, 0], [0, 0, -30]])
     tongue = parts.new_mesh_object("t", "tongue", "hand", pts * s, np.array([[0, 1, 2], [0, 2, 3]]), coll, created)
-    rig = types.SimpleNamespace(tongue=tongue, maxilla=box, scale=s, collection=coll)
+    rig = types.SimpleNamespace(tongue=tongue, maxilla=box, scale=s, collection=coll,
+                                recording_collection=None)  # a hand-made rig, in no recording collection
     tongue.animation_data_create()
     tongue.location = (0.0, 0.0, 0.0)
     tongue.keyframe_insert("location", frame=1)
