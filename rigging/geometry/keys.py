@@ -90,14 +90,12 @@ def swing_quaternions(axes: np.ndarray, rest: tuple[float, float, float] = (0.0,
     with np.errstate(invalid="ignore", divide="ignore"):
         n = n / np.linalg.norm(n, axis=-1, keepdims=True)
     q = np.empty((*n.shape[:-1], 4))
-    if tuple(rest) == (0.0, 0.0, 1.0):  # the coils' rest axis: n·a and a×n written out (np.cross is slow)
-        q[..., 0] = 1.0 + n[..., 2]
-        np.negative(n[..., 1], out=q[..., 1])
-        q[..., 2] = n[..., 0]
-        q[..., 3] = 0.0
-    else:
-        q[..., 0] = 1.0 + n @ a
-        q[..., 1:] = np.cross(a, n)
+    ax, ay, az = (float(c) for c in a)
+    nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
+    q[..., 0] = 1.0 + n @ a
+    q[..., 1] = ay * nz - az * ny  # a × n, written out: np.cross on (F, C, 3) is several times slower
+    q[..., 2] = az * nx - ax * nz
+    q[..., 3] = ax * ny - ay * nx
     norm = np.linalg.norm(q, axis=-1)
     opposite = ~(norm > 1e-9)  # also catches NaN axes
     if opposite.any():

@@ -88,12 +88,22 @@ def test_recording_metadata_describes_rate_gaps_and_roles():
     assert meta["never_valid"] == ["REF"] and meta["has_orientation"] is False
 
 
-def test_the_plus_z_swing_is_the_general_formula_to_the_bit():
-    """The written-out path for the coils' rest axis +Z gives what the general cross-product path gives."""
+def test_the_written_out_cross_product_is_np_cross_to_the_bit():
+    """The swing's a × n, written out for speed, gives what np.cross gives, for +Z and for a tilted rest axis."""
     rng = np.random.default_rng(3)
     n = rng.normal(size=(500, 4, 3))
     n[5, 3] = np.nan
     n[7, 2] = (0.0, 0.0, -1.0)  # opposite to the rest axis
     n[9, 1] = 0.0  # no direction
-    general = keys.swing_quaternions(n, rest=[0.0, 0.0, 1.0])  # a list: not the tuple of the fast path
-    np.testing.assert_array_equal(keys.swing_quaternions(n), general)
+    for rest in ((0.0, 0.0, 1.0), (0.3, -0.2, 0.9)):
+        a = np.asarray(rest) / np.linalg.norm(rest)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            unit = n / np.linalg.norm(n, axis=-1, keepdims=True)
+        q = np.empty((*n.shape[:-1], 4))
+        q[..., 0] = 1.0 + unit @ a
+        q[..., 1:] = np.cross(a, unit)
+        norm = np.linalg.norm(q, axis=-1)
+        ok = norm > 1e-9
+        got = keys.swing_quaternions(n, rest=rest)
+        expected = q[ok] / norm[ok][:, None]
+        np.testing.assert_array_equal(np.abs(got[ok]), np.abs(expected))  # signs: made continuous per coil
