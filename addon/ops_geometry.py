@@ -51,7 +51,7 @@ def recording_palate(scene: bpy.types.Scene, recording: bpy.types.Collection,
     Roles: the Rig panel's table, else the coils' ``ema_role`` / names.
     """
     from ..rigging.blender.rig_read import recording_from_collection
-    from ..rigging.geometry.roles import TONGUE_ROLES
+    from ..rigging.geometry.roles import TONGUE_ROLES, coil_medians
     from ..rigging.mesh.palate import palate_contour
     from .props_rig import table_roles
     from .rig_spec import detected_roles
@@ -64,10 +64,8 @@ def recording_palate(scene: bpy.types.Scene, recording: bpy.types.Collection,
     incisor = None
     coil = roles.get("upper_incisor")
     if coil in rec.coils:
-        i = rec.index(coil)
-        ok = rec.valid[:, i] & np.all(np.isfinite(rec.positions[:, i]), axis=1)
-        if ok.any():
-            incisor = np.median(rec.positions[ok, i], axis=0)
+        median = coil_medians(rec.select([coil]))[0]  # NaN when the coil is never valid
+        incisor = median if np.isfinite(median).all() else None
     return contour, incisor
 
 

@@ -147,7 +147,8 @@ def coil_positions(coll: bpy.types.Collection) -> tuple[list[str], np.ndarray]:
     (coils that follow an armature, an older .blend) is read once.
     """
     info = recording_info(coll)
-    names = [c for c in info.get("coils", []) if c in find_coils(coll)]
+    present = find_coils(coll)
+    names = [c for c in info.get("coils", []) if c in present]
     stored = info.get("median_mm")
     if names and stored is not None and len(stored) == len(info.get("coils", [])):
         by_name = dict(zip(info["coils"], np.asarray(stored, dtype=float).reshape(-1, 3), strict=True))
