@@ -87,6 +87,12 @@ def _r(value: float | None, digits: int = 3) -> str:
     return "  -  " if value is None else f"{value:.{digits}f}"
 
 
+def _rxyz(r: Any) -> str:
+    """Per-axis correlations as ``r x … y … z …``."""
+    rx, ry, rz = r
+    return f"r x {_r(rx)}  y {_r(ry)}  z {_r(rz)}"
+
+
 def format_result(result: dict[str, Any]) -> list[str]:
     """The lines ``ema-rig evaluate`` prints: a summary, then one line per coil role."""
     mean_r, offset = result.get("mean_r"), result.get("mean_offset_mm")
@@ -95,11 +101,9 @@ def format_result(result: dict[str, Any]) -> list[str]:
              f"({result.get('samples_used', result.get('frames', 0))} of "
              f"{result.get('samples_total', result.get('frames', 0))} samples)"]
     for role, c in result["coils"].items():
-        rx, ry, rz = c["r"]
         off = "-" if c["offset_mm"] is None else f"{c['offset_mm']:.2f}"
         rmse = "-" if c["rmse_mm"] is None else f"{c['rmse_mm']:.2f}"
-        lines.append(f"  {role:<14} vertex {c['vertex']:>6}  r x {_r(rx)}  y {_r(ry)}  z {_r(rz)}  "
-                     f"offset {off} mm  rmse {rmse} mm")
+        lines.append(f"  {role:<14} vertex {c['vertex']:>6}  {_rxyz(c['r'])}  offset {off} mm  rmse {rmse} mm")
     left = result.get("leave_out")
     if left:
         lines.append(f"  left out {left['role']} (between {' and '.join(left['neighbours'])}, "
@@ -109,9 +113,8 @@ def format_result(result: dict[str, Any]) -> list[str]:
             m = left[key]
             if m["mean_mm"] is None:
                 continue
-            rx, ry, rz = m["r"]
             lines.append(f"    {label:<21} mean {m['mean_mm']:.2f}  median {m['median_mm']:.2f}  "
-                         f"p95 {m['p95_mm']:.2f}  r x {_r(rx)}  y {_r(ry)}  z {_r(rz)}")
+                         f"p95 {m['p95_mm']:.2f}  {_rxyz(m['r'])}")
     pen = result.get("palate_penetration")
     if pen:
         lines.append(f"  tongue inside the maxilla in {pen['samples_share']:.1%} of samples, deepest "

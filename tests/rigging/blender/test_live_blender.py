@@ -37,16 +37,21 @@ def outlet(shared_data):
     assert not thread.is_alive()
 
 
+def _start(bpy, name: str, record_path) -> None:
+    """Live mode on the test stream with the AG501 role preset, recording to ``record_path``."""
+    settings = bpy.context.scene.ema_live
+    settings.stream_name, settings.role_preset = name, "ag501-reidy"
+    settings.record_path = str(record_path)
+    assert bpy.ops.ema.live_start() == {"FINISHED"}
+
+
 def _ids(bpy) -> dict[str, int]:
     return {k: len(getattr(bpy.data, k)) for k in ("objects", "collections", "meshes", "actions")}
 
 
 def test_start_tick_stop_drives_the_rig_and_records(bpy, live, outlet, tmp_path):
     rec, name = outlet
-    settings = bpy.context.scene.ema_live
-    settings.stream_name, settings.role_preset = name, "ag501-reidy"
-    settings.record_path = str(tmp_path / "session.est")
-    assert bpy.ops.ema.live_start() == {"FINISHED"}
+    _start(bpy, name, tmp_path / "session.est")
     session = live.active_session()
     assert session.collection.name == f"EMA live {name}"
     tongue = next(ob for ob in bpy.data.objects if ob.get("ema_rig_part") == "tongue")
@@ -127,10 +132,7 @@ def test_active_recording_is_driven_with_live_head_correction(bpy, live, outlet,
 
 def test_loading_a_file_stops_live_mode_and_keeps_the_recording(bpy, live, outlet, tmp_path):
     _, name = outlet
-    settings = bpy.context.scene.ema_live
-    settings.stream_name, settings.role_preset = name, "ag501-reidy"
-    settings.record_path = str(tmp_path / "cut.est")
-    assert bpy.ops.ema.live_start() == {"FINISHED"}
+    _start(bpy, name, tmp_path / "cut.est")
     for _ in range(50):
         live.tick()
     bpy.ops.wm.read_homefile(use_empty=True)
