@@ -168,6 +168,8 @@ def build_rig(recording_collection: bpy.types.Collection | Recording, spec: RigS
     created: list[bpy.types.ID] = []
     try:
         rig, names = _build(coll, plan, np.asarray(frames, dtype=float), scene, created)
+        # before the collision: its safe balls are taken at poses of the recording
+        rig.recording_collection, rig.recording, rig.frames = coll, rec, np.asarray(frames, dtype=float)
         if spec.collision:  # a modifier and vertex groups on the new tongue: they go with it on failure
             add_collision(rig)
     except BaseException:
@@ -183,7 +185,6 @@ def build_rig(recording_collection: bpy.types.Collection | Recording, spec: RigS
     for block, name in names:
         block.name = name
     rig.head_correction = hc
-    rig.recording_collection, rig.recording, rig.frames = coll, rec, np.asarray(frames, dtype=float)
     rig.collection["ema_head_correction"] = hc.message
     return rig
 

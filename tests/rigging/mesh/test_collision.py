@@ -248,6 +248,9 @@ def test_build_rig_collision_flag_and_failure(bpy, bc, monkeypatch):
     rec = synthetic_speaker(duration_s=0.5)[0]
     rig = blender_rig.build_rig(rec, RigSpec.from_recording(rec, markers=False))
     assert [m.name for m in rig.tongue.modifiers] == ["EMA tongue rig", bc.COLLISION_MODIFIER]
+    # the build adds the collision with the recording at hand: safe balls at the rest pose and at its poses
+    radii = {a.name for a in rig.tongue.data.attributes if a.name.startswith("ema_collision_radius")}
+    assert len(radii) == 1 + bc.SAFE_POSES
     coll = next(c for c in bpy.data.collections if rig.collection.name in c.children)
     assert rig.spec.collision and blender_rig.find_rig(coll).spec.collision
     off = blender_rig.build_rig(rec, RigSpec.from_recording(rec, markers=False, collision=False))
