@@ -75,6 +75,15 @@ def hold_invalid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return out
 
 
+def _lengths(v: np.ndarray) -> np.ndarray:
+    """Euclidean lengths along the last axis, summed in order as ``np.linalg.norm`` does (the same
+    doubles), without its temporaries of the whole array: two to three times faster on (F, C, 3)."""
+    total = v[..., 0] * v[..., 0]
+    for i in range(1, v.shape[-1]):
+        total += v[..., i] * v[..., i]
+    return np.sqrt(total)
+
+
 def swing_quaternions(axes: np.ndarray, rest: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
     """Unit quaternions (w, x, y, z) of the smallest rotation taking ``rest`` to each axis.
 
@@ -88,7 +97,7 @@ def swing_quaternions(axes: np.ndarray, rest: tuple[float, float, float] = (0.0,
     a = a / np.linalg.norm(a)
     n = np.asarray(axes, dtype=np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
-        n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+        n = n / _lengths(n)[..., None]
     q = np.empty((*n.shape[:-1], 4))
     ax, ay, az = (float(c) for c in a)
     nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
@@ -96,7 +105,7 @@ def swing_quaternions(axes: np.ndarray, rest: tuple[float, float, float] = (0.0,
     q[..., 1] = ay * nz - az * ny  # a × n, written out: np.cross on (F, C, 3) is several times slower
     q[..., 2] = az * nx - ax * nz
     q[..., 3] = ax * ny - ay * nx
-    norm = np.linalg.norm(q, axis=-1)
+    norm = _lengths(q)
     opposite = ~(norm > 1e-9)  # also catches NaN axes
     if opposite.any():
         perp = np.cross(a, [1.0, 0.0, 0.0])
