@@ -298,6 +298,50 @@ def test_block_mapping_matches_one_block_and_the_constructor(monkeypatch, layout
     _same(blocks.valid, checked.valid)  # the reader's validity is what the constructor finds
     assert not blocks.valid[13].any() and (layout is not None or not blocks.valid[7].all())
 
+def _regular_track(n_frames=50, seed=4, dtype=np.float64):
+    """Coils in ``x y z`` runs (the layout TripleBlocks serves) with NaN, zero, infinite and huge values."""
+    rng = np.random.default_rng(seed)
+    chans = [f"c{c}_{k}" for c in range(3) for k in ("px", "py", "pz", "ox", "oy", "oz", "rms")]
+    vals = rng.normal(0, 30, (n_frames, len(chans)))
+    vals[5, 0] = np.nan
+    vals[6, 15] = -np.inf
+    vals[7, 3:6] = 0.0  # zero-length axis
+    vals[8, 4] = np.nan
+    vals[9, 10] = np.inf
+    vals[10, 7] = -0.0
+    vals[11, 17:20] = 1e200 if dtype == np.float64 else 1e30  # the norm overflows (float64 only)
+    breaks = np.zeros(n_frames, bool)
+    breaks[13] = True
+    t = track(chans, vals, breaks=breaks, header={"units": "cm"})
+    t.values = t.values.astype(dtype)  # float32: like the records of a binary file
+    return t
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("axes", [None, ("-x", "y", "-z")])
+@pytest.mark.parametrize("block_values", [7, 1 << 16])
+@pytest.mark.filterwarnings("ignore:overflow")
+def test_triple_blocks_match_columns(monkeypatch, dtype, axes, block_values):
+    import ema_rig.ema_bvh.layout_columns as layout_columns
+
+    t = _regular_track(dtype=dtype)
+    coils = {f"c{c}": {"position": [f"c{c}_p{k}" for k in "xyz"], "orientation": [f"c{c}_o{k}" for k in "xyz"],
+                       "extra": {"rms": f"c{c}_rms"}} for c in range(3)}
+    layout = None if axes is None else Layout.from_dict({"axes": list(axes), "coils": coils})
+    monkeypatch.setattr(layout_columns, "BLOCK_VALUES", block_values)
+    made = []
+    real = layout_columns.TripleBlocks
+    monkeypatch.setattr(layout_columns, "TripleBlocks", lambda *a: made.append(real(*a)) or made[-1])
+    fast = est_to_recording(t, layout=layout)
+    assert made, "the x y z layout takes TripleBlocks"
+    monkeypatch.setattr(layout_columns, "_triple_blocks", lambda *a: None)
+    slow = est_to_recording(t, layout=layout)
+    _assert_same_recording(fast, slow)
+    for name in ("positions", "orientations"):  # bit for bit, NaN and the sign of zero included
+        assert np.array_equal(getattr(fast, name).view(np.uint64), getattr(slow, name).view(np.uint64))
+    assert not fast.valid[[5, 6, 7, 8, 9, 13]].all(axis=1).any()
+
+
 
 @pytest.mark.filterwarnings("ignore:overflow")
 def test_reference_mapping_by_hand():
