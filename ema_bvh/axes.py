@@ -13,6 +13,9 @@ __all__ = [
     "MOCHA_TO_CANONICAL",
     "to_canonical",
     "phi_theta_to_axis",
+    "phi_theta_components",
+    "signed_permutation",
+    "to_canonical_components",
     "axis_to_phi_theta",
     "quaternion_to_matrix",
     "normalize",
@@ -57,10 +60,61 @@ def phi_theta_to_axis(phi_deg: np.ndarray, theta_deg: np.ndarray) -> np.ndarray:
     ``(cos θ cos φ, cos θ sin φ, sin θ)`` in the device's own axes (TAPADM
     ``calcamps.m``, MATLAB ``sph2cart``).
     """
+    return np.stack(phi_theta_components(phi_deg, theta_deg), axis=-1)
+
+
+def phi_theta_components(phi_deg: np.ndarray, theta_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The x, y, z components of :func:`phi_theta_to_axis` as three arrays of the angles' shape."""
     phi = np.radians(np.asarray(phi_deg, dtype=np.float64))
     theta = np.radians(np.asarray(theta_deg, dtype=np.float64))
     ct = np.cos(theta)
-    return np.stack([ct * np.cos(phi), ct * np.sin(phi), np.sin(theta)], axis=-1)
+    return ct * np.cos(phi), ct * np.sin(phi), np.sin(theta)
+
+
+def signed_permutation(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(source axis, sign) per output axis when ``matrix`` has one ±1 in each row and column, else None."""
+    m = np.asarray(matrix, dtype=np.float64)
+    if m.shape != (3, 3) or not np.isin(m, (-1.0, 0.0, 1.0)).all():
+        return None
+    perm = np.abs(m).argmax(axis=1)
+    if sorted(perm.tolist()) != [0, 1, 2] or np.count_nonzero(m) != 3:
+        return None
+    return perm, m[np.arange(3), perm]
+
+
+def to_canonical_components(components: tuple[np.ndarray, np.ndarray, np.ndarray],
+                            matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`to_canonical` of the vectors whose x, y, z are ``components`` (float64, one shape), bit for bit,
+    and where all three components are finite.
+
+    For a signed permutation (the device axis maps) each output component is
+    one input component, ``v + 0.0`` or ``0.0 - v``: what the sum of products
+    ``0*a + 1*v + 0*b`` gives for finite values (a zero comes out +0), in one
+    pass each instead of a 3×3 product per vector.  Vectors with a component
+    that is not finite (whose NaN the products choose) go through
+    :func:`to_canonical` itself.
+    """
+    x, y, z = components
+    total = x + y
+    total += z
+    finite = np.isfinite(total)  # a finite sum: all three are finite
+    del total
+    out = np.empty((*x.shape, 3))
+    found = signed_permutation(matrix)
+    if found is None:
+        out[...] = to_canonical(np.stack(components, axis=-1), matrix)
+    else:
+        for i, (source, sign) in enumerate(zip(*found, strict=True)):
+            if sign > 0:
+                np.add(components[source], 0.0, out=out[..., i])
+            else:
+                np.subtract(0.0, components[source], out=out[..., i])
+    if not finite.all():
+        rows = np.flatnonzero(~finite)
+        stacked = np.stack([c.reshape(-1)[rows] for c in components], axis=-1)
+        out.reshape(-1, 3)[rows] = to_canonical(stacked, matrix)
+        finite.reshape(-1)[rows] = np.isfinite(stacked).all(axis=-1)  # finite values whose sum overflowed
+    return out, finite
 
 
 def axis_to_phi_theta(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

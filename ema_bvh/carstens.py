@@ -22,9 +22,9 @@ import numpy as np
 
 from ._files import read_input
 from ._scan import is_plain_number
-from .axes import CARSTENS_TO_CANONICAL, phi_theta_to_axis, to_canonical
+from .carstens_fields import FIELDS, carstens_arrays, inactive_channels
 from .errors import EmaFormatError, SettingsError
-from .recording import Recording, finite_rows
+from .recording import Recording
 
 __all__ = ["Amplitudes", "read_amplitudes", "read_pos"]
 
@@ -32,7 +32,6 @@ PathLike = str | os.PathLike
 ChannelNames = Sequence[str] | Mapping[int, str] | None
 
 _MAGIC = b"AG50xDATA_V"
-_FIELDS = ("x", "y", "z", "phi", "theta", "rms", "extra")
 AG500_CHANNELS, AG500_RATE, _AG500_TRANSMITTERS, _AG50X_TRANSMITTERS = 12, 200.0, 6, 9
 _MAX_CHANNELS = 4096  # far above any real device; stops absurd headers before allocation
 _RATE_RANGE = (0.01, 1e6)  # Hz; real devices record at 100 … 1250 Hz
@@ -108,6 +107,12 @@ def _header_number(fields: dict, key_lines: dict, key: str, path: PathLike, *, i
 
 def _frames(data: bytes, header: CarstensHeader, values_per_channel: int, path: PathLike, what: str) -> np.ndarray:
     """Body as float64 ``(F, C, values_per_channel)``; the file must end on a frame boundary."""
+    with np.errstate(invalid="ignore"):  # signalling NaNs in garbage files
+        return _records(data, header, values_per_channel, path, what).astype(np.float64)
+
+
+def _records(data: bytes, header: CarstensHeader, values_per_channel: int, path: PathLike, what: str) -> np.ndarray:
+    """Body as the file's float32 ``(F, C, values_per_channel)`` (a view of ``data``); whole frames only."""
     frame_bytes = header.n_channels * values_per_channel * 4
     body = len(data) - header.size
     n_frames, rest = divmod(body, frame_bytes)
@@ -122,8 +127,7 @@ def _frames(data: bytes, header: CarstensHeader, values_per_channel: int, path: 
     if header.size == 0 and n_frames == 0:
         raise EmaFormatError(path, f"empty file: no {what} frames", offset=0)
     flat = np.frombuffer(data, dtype="<f4", count=n_frames * frame_bytes // 4, offset=header.size)
-    with np.errstate(invalid="ignore"):  # signalling NaNs in garbage files
-        return flat.astype(np.float64).reshape(n_frames, header.n_channels, values_per_channel)
+    return flat.reshape(n_frames, header.n_channels, values_per_channel)
 
 
 def ag500_implausible(values: np.ndarray, offset: int = 0) -> tuple[str, int] | None:
@@ -149,7 +153,7 @@ def ag500_implausible(values: np.ndarray, offset: int = 0) -> tuple[str, int] | 
     flat = int(np.flatnonzero(bad)[0])
     frame, rest = divmod(flat, fields.shape[1] * 6)
     channel, k = divmod(rest, 6)
-    value, name = float(fields[frame, channel, k]), _FIELDS[k]
+    value, name = float(fields[frame, channel, k]), FIELDS[k]
     limit = {"phi": "|phi| <= 360 degrees", "theta": "|theta| <= 180 degrees", "rms": "rms >= 0"}.get(
         name, f"within {AG500_REACH_MM:g} mm of the centre")
     why = (f"frame {frame}, channel Ch{channel + 1}: {name} = {value:.6g}, but an articulograph writes {limit}")
@@ -211,35 +215,36 @@ def raw_to_recording(
     drop_inactive: bool,
     path: PathLike,
 ) -> Recording:
-    """Raw Carstens samples ``(F, C, 7)`` (x, y, z, phi, theta, rms, extra; mm, degrees) → a canonical Recording."""
-    """Raw Carstens samples ``(F, C, 7)`` → canonical :class:`Recording` (shared by all readers)."""
+    """Raw Carstens samples ``(F, C, 7)`` (x, y, z, phi, theta, rms, extra; mm, degrees; any float dtype) → a
+    canonical Recording (shared by all readers)."""
     n_frames, n_ch, _ = raw.shape
     names = channel_coil_names(n_ch, channel_names)
-    inactive = np.all(raw == 0.0, axis=(0, 2)) if n_frames else np.zeros(n_ch, dtype=bool)
+    inactive = inactive_channels(raw)
     keep = np.flatnonzero(~inactive) if drop_inactive else np.arange(n_ch)
-    raw, inactive = raw[:, keep], inactive[keep]
+    if keep.size != n_ch:
+        raw, inactive = raw[:, keep], inactive[keep]
     names = [names[i] for i in keep]
-    with np.errstate(all="ignore"):
-        positions = to_canonical(raw[..., 0:3], CARSTENS_TO_CANONICAL)
-        axes_ = to_canonical(phi_theta_to_axis(raw[..., 3], raw[..., 4]), CARSTENS_TO_CANONICAL)
-    valid = finite_rows(raw[..., :5]) & finite_rows(axes_) & ~inactive[None, :]
+    arrays = carstens_arrays(raw)
+    valid = arrays.finite & ~inactive[None, :]
     if rms_max is not None:
         with np.errstate(invalid="ignore"):
-            valid &= ~(raw[..., 5] > rms_max)
-    positions[:, inactive] = np.nan
-    axes_[:, inactive] = np.nan
+            valid &= ~(arrays.extra["rms"] > rms_max)
+    if inactive.any():
+        arrays.positions[:, inactive] = np.nan
+        arrays.axes[:, inactive] = np.nan
     meta = dict(meta)
     meta.update(
         units="mm",
         sockets=[int(i) + 1 for i in keep],
         inactive_channels=[n for n, off in zip(names, inactive, strict=True) if off],
-        extra={f: raw[..., k].copy() for k, f in enumerate(_FIELDS) if k >= 3},
+        extra=arrays.extra,
     )
     if drop_inactive:
         meta["dropped_channels"] = [f"Ch{i + 1}" for i in np.flatnonzero(np.isin(np.arange(n_ch), keep, invert=True))]
-    try:
-        return Recording(coils=tuple(names), times=np.arange(n_frames) / rate, positions=positions,
-                         orientations=axes_, valid=valid, sample_rate=rate, source=source, meta=meta)
+    try:  # valid excludes every sample whose position or axis is not finite
+        return Recording.from_checked_arrays(coils=tuple(names), times=np.arange(n_frames) / rate,
+                                             positions=arrays.positions, orientations=arrays.axes, valid=valid,
+                                             sample_rate=rate, source=source, meta=meta)
     except ValueError as exc:  # e.g. channel names that repeat
         raise EmaFormatError(path, f"the file does not describe a valid recording: {exc}") from None
 
@@ -274,7 +279,7 @@ def read_pos(
             path, "this is an AG50x amplitude (.amp) file (header has Calf_Channel_0); use read_amplitudes",
             line=header.key_lines["Calf_Channel_0"],
         )
-    raw = _frames(data, header, 7, path, "position")
+    raw = _records(data, header, 7, path, "position")  # float32: converted field by field
     if check_values and header.size == 0:
         _refuse_implausible(path, ag500_implausible(raw), raw, ".pos")
     source = "carstens-ag500-pos" if header.size == 0 else "carstens-ag50x-pos"
