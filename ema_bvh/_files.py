@@ -7,12 +7,13 @@ before it is opened.
 
 from __future__ import annotations
 
+import mmap
 import os
 import stat
 
 from .errors import EmaFormatError
 
-__all__ = ["input_error", "input_size", "read_head", "read_input", "special_kind"]
+__all__ = ["input_error", "input_size", "map_input", "read_head", "read_input", "special_kind"]
 
 _KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
           (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
@@ -58,6 +59,26 @@ def read_input(path: str | os.PathLike) -> bytes:
     try:
         with open(path, "rb") as fh:
             return fh.read()
+    except OSError as exc:
+        raise input_error(path, exc) from None
+    except MemoryError:
+        raise EmaFormatError(path, "file too large to read into memory") from None
+
+
+def map_input(path: str | os.PathLike) -> bytes | mmap.mmap:
+    """The content of the regular file ``path`` mapped read-only (bytes where it cannot be mapped, e.g. empty).
+
+    A mapping is read straight from the page cache without the copy :func:`read_input`
+    makes; arrays made from it with ``np.frombuffer`` keep it open, and it closes with them.
+    """
+    if input_size(path) == 0:
+        return b""
+    try:
+        with open(path, "rb") as fh:
+            try:
+                return mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+            except (OSError, ValueError):
+                return fh.read()
     except OSError as exc:
         raise input_error(path, exc) from None
     except MemoryError:

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ._files import read_input
+from ._files import map_input, read_input
 from ._scan import is_plain_number
 from .carstens_fields import FIELDS, carstens_arrays, inactive_channels
 from .errors import EmaFormatError, SettingsError
@@ -56,7 +56,7 @@ class CarstensHeader:
 
 def parse_ag50x_header(data: bytes, path: PathLike) -> CarstensHeader:
     """Header of a Carstens file; headerless files get the AG500 defaults."""
-    if not data.startswith(_MAGIC):
+    if data[:len(_MAGIC)] != _MAGIC:  # data: bytes or a read-only mapping
         return CarstensHeader("AG500", 0, AG500_CHANNELS, AG500_RATE, {}, {})
     end1 = data.find(b"\n", 0, 64)
     first = data[: end1 if end1 >= 0 else 64].rstrip(b"\r").decode("latin-1")
@@ -272,7 +272,7 @@ def read_pos(
     or that holds only zeros and NaN: a file without header is AG500 only by its
     values, so :func:`~.readers.read_recording` sets it.
     """
-    data = read_input(path)
+    data = map_input(path)  # the float32 records are read from the mapping, field by field
     header = parse_ag50x_header(data, path)
     if "Calf_Channel_0" in header.fields:
         raise EmaFormatError(

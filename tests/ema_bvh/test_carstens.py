@@ -281,3 +281,40 @@ def test_garbage_only_raises_format_error(shared_data, tmp_path):
         path.write_bytes(bytes(data))
         for reader in (read_pos, read_amplitudes, read_carstens_text):
             _reads_or_format_error(path, reader)
+
+
+# ------------------------------------------------- field-by-field mapping (issue 16)
+def _bits(a):
+    return np.ascontiguousarray(a).view(np.uint64)
+
+
+@pytest.mark.parametrize("matrix", [CARSTENS_TO_CANONICAL, np.eye(3), -np.eye(3)[[2, 0, 1]],
+                                    np.array([[0.6, 0.8, 0.0], [-0.8, 0.6, 0.0], [0.0, 0.0, 1.0]])])
+@pytest.mark.filterwarnings("ignore:invalid value")
+def test_to_canonical_components_is_einsum_bit_for_bit(matrix):
+    from ema_rig.ema_bvh.axes import to_canonical, to_canonical_components
+
+    rng = np.random.default_rng(5)
+    v = rng.normal(0, 50, (400, 7, 3))
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 1e308, -1e308, 5e-324])
+    mask = rng.random(v.shape) < 0.2
+    v[mask] = rng.choice(special, int(mask.sum()))
+    out, finite = to_canonical_components((v[..., 0].copy(), v[..., 1].copy(), v[..., 2].copy()), matrix)
+    assert np.array_equal(_bits(out), _bits(to_canonical(v, matrix)))
+    assert np.array_equal(finite, np.isfinite(v).all(axis=-1))
+
+
+def test_inactive_channels_is_all_zero_over_frames_and_fields(monkeypatch):
+    import ema_rig.ema_bvh.carstens_fields as fields
+
+    monkeypatch.setattr(fields, "_HEAD_FRAMES", 3)
+    monkeypatch.setattr(fields, "_CHUNK_FRAMES", 4)
+    raw = np.zeros((30, 6, 7), np.float32)
+    raw[:, 0] = 1.0
+    raw[20, 1, 4] = -2.0  # zero in the first frames, a value late
+    raw[29, 2, 6] = np.nan  # NaN is not zero
+    raw[5, 3, 0] = -0.0  # -0 is
+    raw[2, 4, 2] = 7.0
+    assert fields.inactive_channels(raw).tolist() == np.all(raw == 0.0, axis=(0, 2)).tolist()
+    assert fields.inactive_channels(raw).tolist() == [False, False, False, True, False, True]
+    assert fields.inactive_channels(raw[:0]).tolist() == [False] * 6
