@@ -18,6 +18,7 @@ __all__ = [
     "to_canonical_components",
     "axis_to_phi_theta",
     "quaternion_to_matrix",
+    "quaternion_axis",
     "normalize",
 ]
 
@@ -95,8 +96,9 @@ def to_canonical_components(components: tuple[np.ndarray, np.ndarray, np.ndarray
     :func:`to_canonical` itself.
     """
     x, y, z = components
-    total = x + y
-    total += z
+    with np.errstate(over="ignore", invalid="ignore"):  # finite values may overflow: checked one by one below
+        total = x + y
+        total += z
     finite = np.isfinite(total)  # a finite sum: all three are finite
     del total
     out = np.empty((*x.shape, 3))
@@ -127,18 +129,30 @@ def axis_to_phi_theta(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     """Unit quaternions ``(..., 4)`` as (w, x, y, z) → rotation matrices ``(..., 3, 3)``."""
+    unit = _unit_quaternions(q)
+    m = np.empty((*unit[0].shape, 3, 3))
+    for k in range(3):
+        for i, entry in enumerate(_matrix_column(*unit, k)):
+            m[..., i, k] = entry
+    return m
+
+
+def quaternion_axis(q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Column ``k`` of :func:`quaternion_to_matrix` (the local axis ``k`` rotated) as three component arrays."""
+    return _matrix_column(*_unit_quaternions(q), k)
+
+
+def _unit_quaternions(q: np.ndarray) -> tuple[np.ndarray, ...]:
     q = np.asarray(q, dtype=np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
         q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    m = np.empty((*q.shape[:-1], 3, 3))
-    m[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    m[..., 0, 1] = 2 * (x * y - w * z)
-    m[..., 0, 2] = 2 * (x * z + w * y)
-    m[..., 1, 0] = 2 * (x * y + w * z)
-    m[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    m[..., 1, 2] = 2 * (y * z - w * x)
-    m[..., 2, 0] = 2 * (x * z - w * y)
-    m[..., 2, 1] = 2 * (y * z + w * x)
-    m[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return m
+    return q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+
+
+def _matrix_column(w: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray,
+                   k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if k == 0:
+        return 1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)
+    if k == 1:
+        return 2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)
+    return 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)

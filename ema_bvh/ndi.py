@@ -19,13 +19,14 @@ import os
 import re
 import warnings
 from collections import Counter
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from ._files import read_input
 from ._scan import is_plain_number
-from .axes import normalize, quaternion_to_matrix, to_canonical
+from .axes import normalize, quaternion_axis, to_canonical_components
 from .errors import EmaFormatError, SettingsError
 from .recording import Recording, finite_rows
 
@@ -60,14 +61,54 @@ _BLANK_LINE = re.compile(r"(?m)^[ \t\r\f\v]*(?:\n|\Z)")
 _EMPTY_FIELD = re.compile(r"(?m)(?<=\t)(?=\t|\r?$)|^(?=\t)")
 
 
-def _parse_rows(body: str, lines: list[int], n_cols: int, path: str | os.PathLike) -> np.ndarray:
+#: ASCII characters that ``str.strip`` removes
+_STR_SPACE = np.array([chr(i).isspace() for i in range(256)])
+
+
+def _data_lines(body: str, raw: bytes, start: int) -> tuple[Sequence[int], str]:
+    """Numbers of the non-blank lines of ``body`` (line 2 on) and the body as numpy's parser takes it: blank
+    lines removed, empty fields ``nan``.
+
+    ``raw[start:]`` is ``body`` encoded.  When the body is ASCII and every line
+    starts with a character that is not blank (exported files), the lines are
+    numbered in one count and the fields filled by plain replacements;
+    otherwise line by line and by regular expressions.  Both give the same.
+    """
+    if body.isascii():
+        codes = np.frombuffer(raw, np.uint8, offset=start)
+        heads = np.flatnonzero(codes == ord("\n")) + 1
+        heads = heads[heads < codes.size]
+        if codes.size and not _STR_SPACE[codes[0]] and not _STR_SPACE[codes[heads]].any():
+            return range(2, 3 + heads.size), _fill_empty_fields(body, codes)
+    lines = [n for n, ln in enumerate(body.split("\n"), start=2) if ln.strip()]
+    return lines, _EMPTY_FIELD.sub("nan", _BLANK_LINE.sub("", body))
+
+
+def _fill_empty_fields(body: str, codes: np.ndarray) -> str:
+    """``_EMPTY_FIELD.sub("nan", body)`` for a body whose lines all start with a non-blank character
+    (``codes``: its bytes): no tab is followed by a tab, a line end or the end, or each such one gets ``nan``."""
+    tabs = codes[:-1] == ord("\t")
+    after = codes[1:]
+    if not codes.size or (codes[-1] != ord("\t") and not (tabs & ((after == ord("\t")) | (after == ord("\n"))
+                                                                   | (after == ord("\r")))).any()):
+        return body  # no empty field (searching the text for each pattern takes longer)
+    filled = body.replace("\t\t", "\tnan\t").replace("\t\t", "\tnan\t")  # twice: runs of tabs overlap
+    filled = filled.replace("\t\r\n", "\tnan\r\n").replace("\t\n", "\tnan\n")
+    if filled.endswith("\t"):
+        filled += "nan"
+    elif filled.endswith("\t\r"):
+        filled = filled[:-1] + "nan\r"
+    return filled
+
+
+def _parse_rows(filled: str, body: str, lines: Sequence[int], n_cols: int, path: str | os.PathLike) -> np.ndarray:
     """Data lines → float64 ``(F, n_cols)``; empty fields become NaN.
 
-    ``body`` is the text after the header line (line 2 on) and ``lines`` the
-    numbers of its non-blank lines.  numpy's C parser reads the rows (empty fields filled
-    with ``nan``); when it fails the lines are walked to name the first bad one.
+    ``body`` is the text after the header line (line 2 on), ``filled`` that text
+    as :func:`_data_lines` gives it and ``lines`` the numbers of its non-blank
+    lines.  numpy's C parser reads the rows; when it fails the lines are walked
+    to name the first bad one.
     """
-    filled = _EMPTY_FIELD.sub("nan", _BLANK_LINE.sub("", body))
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "empty input file": checked below
@@ -89,7 +130,7 @@ def _parse_rows(body: str, lines: list[int], n_cols: int, path: str | os.PathLik
     raise EmaFormatError(path, "unreadable numbers", line=lines[0] if lines else 1)
 
 
-def _sensor_names(ids: np.ndarray, lines: list[int], path: str | os.PathLike) -> list[str]:
+def _sensor_names(ids: np.ndarray, lines: Sequence[int], path: str | os.PathLike) -> list[str]:
     """``S<id>`` per group from the Id column ``ids`` (F, G); ids must be constant and unique."""
     names = []
     for g in range(ids.shape[1]):
@@ -144,10 +185,9 @@ def read_ndi_tsv(
     first, _, body = text.partition("\n")
     header = first.rstrip("\r").split("\t")
     n_groups = _check_header(header, path)
-    del data, text
-    lines = [n for n, ln in enumerate(body.split("\n"), start=2) if ln.strip()]  # numbers of the data lines
-    values = _parse_rows(body, lines, len(header), path)
-    del body
+    lines, filled = _data_lines(body, data, len(data) - len(body))  # ASCII: as many bytes as characters
+    values = _parse_rows(filled, body, lines, len(header), path)
+    del body, filled, data, text
 
     values, times, lines, rate, dropped = _timing(values, lines, path)
 
@@ -155,12 +195,13 @@ def read_ndi_tsv(
     names = _sensor_names(groups[..., 0], lines, path)
     quats = groups[..., 5:9]
     with np.errstate(all="ignore"):  # garbage may hold huge values; they end up non-finite → invalid
-        positions = to_canonical(groups[..., 2:5], matrix)
-        local = quaternion_to_matrix(quats)[..., :, "xyz".index(coil_axis)]
-        orientations = normalize(to_canonical(local, matrix))
+        positions = to_canonical_components((groups[..., 2], groups[..., 3], groups[..., 4]), matrix)[0]
+        local = quaternion_axis(quats, "xyz".index(coil_axis))
+        orientations = normalize(to_canonical_components(local, matrix)[0])
     valid = finite_rows(groups[..., 2:9])
     empty = ~valid.any(axis=0) if len(lines) else np.zeros(n_groups, dtype=bool)
     keep = np.flatnonzero(~empty) if drop_empty else np.arange(n_groups)
+    chosen = keep if keep.size != n_groups else slice(None)  # all groups: the arrays as they are, not copies
 
     extra = {"status": groups[..., 1]}
     extra.update({k: quats[..., i] for i, k in enumerate(("q0", "qx", "qy", "qz"))})
@@ -173,22 +214,22 @@ def read_ndi_tsv(
         "dropped_first_line": dropped,
         "meas_id": values[:, 1].copy(),
         "wav_id": values[:, 2].copy(),
-        "extra": {k: v[:, keep].copy() for k, v in extra.items()},
+        "extra": {k: v[:, chosen].copy() for k, v in extra.items()},
     }
     return Recording(
         coils=tuple(names[i] for i in keep),
         times=times.copy(),
-        positions=positions[:, keep],
-        orientations=orientations[:, keep],
-        valid=valid[:, keep],
+        positions=positions[:, chosen],
+        orientations=orientations[:, chosen],
+        valid=valid[:, chosen],
         sample_rate=rate,
         source="ndi-wave-tsv",
         meta=meta,
     )
 
 
-def _timing(values: np.ndarray, lines: list[int], path: str | os.PathLike,
-            ) -> tuple[np.ndarray, np.ndarray, list[int], float, bool]:
+def _timing(values: np.ndarray, lines: Sequence[int], path: str | os.PathLike,
+            ) -> tuple[np.ndarray, np.ndarray, Sequence[int], float, bool]:
     """The rows, their AudioTime times and line numbers (a bogus first line dropped), the rate, and whether
     the first line was dropped; EmaFormatError for missing or non-increasing times."""
     times = values[:, 0]
