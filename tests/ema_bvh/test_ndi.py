@@ -136,3 +136,22 @@ def test_garbage_only_raises_format_error(shared_data, tmp_path):
             read_ndi_tsv(path)
         except EmaFormatError:
             pass
+
+
+def test_fast_line_numbers_and_empty_fields_match_the_regular_expressions():
+    """The plain-replacement path of _data_lines gives what the regular expressions give (issue 16)."""
+    import random
+
+    from ema_rig.ema_bvh import ndi
+
+    rnd = random.Random(3)
+    alphabet = ["1", "\t", "\r", "\n", " ", "-", ".", "\x1c", "é", "\t\t"]
+    fast = 0
+    for _ in range(20000):
+        body = "".join(rnd.choice(alphabet) for _ in range(rnd.randint(0, 14)))
+        raw = ("HEAD\n" + body).encode("utf-8")
+        lines, filled = ndi._data_lines(body, raw, len(raw) - len(body))
+        assert list(lines) == [n for n, ln in enumerate(body.split("\n"), start=2) if ln.strip()], repr(body)
+        assert filled == ndi._EMPTY_FIELD.sub("nan", ndi._BLANK_LINE.sub("", body)), repr(body)
+        fast += isinstance(lines, range)
+    assert fast > 1000  # the fast path was taken often
