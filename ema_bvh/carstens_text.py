@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import os
 import re
 import warnings
@@ -93,7 +92,8 @@ def _text_table_values(text: str, start: int, first_line: int, n_cols: int, path
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "empty input file": checked below
-            values = np.loadtxt(io.StringIO(text[start:]), dtype=np.float64, comments=None, ndmin=2)
+            # a list of lines parses faster than a file object of the same text, to the same values
+            values = np.loadtxt(text[start:].split("\n"), dtype=np.float64, comments=None, ndmin=2)
         if values.shape[1] == n_cols or values.size == 0:
             return values.reshape(-1, n_cols)
     except ValueError:

@@ -14,7 +14,6 @@ axis NDI's coil really lies along is UNVERIFIED.
 
 from __future__ import annotations
 
-import io
 import os
 import re
 import warnings
@@ -63,6 +62,8 @@ _EMPTY_FIELD = re.compile(r"(?m)(?<=\t)(?=\t|\r?$)|^(?=\t)")
 
 #: ASCII characters that ``str.strip`` removes
 _STR_SPACE = np.array([chr(i).isspace() for i in range(256)])
+#: bytes after a tab that make the field it starts empty
+_FIELD_END = np.isin(np.arange(256), [ord("\t"), ord("\n"), ord("\r")])
 
 
 def _data_lines(body: str, raw: bytes, start: int) -> tuple[Sequence[int], str]:
@@ -87,10 +88,8 @@ def _data_lines(body: str, raw: bytes, start: int) -> tuple[Sequence[int], str]:
 def _fill_empty_fields(body: str, codes: np.ndarray) -> str:
     """``_EMPTY_FIELD.sub("nan", body)`` for a body whose lines all start with a non-blank character
     (``codes``: its bytes): no tab is followed by a tab, a line end or the end, or each such one gets ``nan``."""
-    tabs = codes[:-1] == ord("\t")
-    after = codes[1:]
-    if not codes.size or (codes[-1] != ord("\t") and not (tabs & ((after == ord("\t")) | (after == ord("\n"))
-                                                                   | (after == ord("\r")))).any()):
+    after = codes[np.flatnonzero(codes[:-1] == ord("\t")) + 1]  # the byte after each tab but a last one
+    if not codes.size or (codes[-1] != ord("\t") and not _FIELD_END[after].any()):
         return body  # no empty field (searching the text for each pattern takes longer)
     filled = body.replace("\t\t", "\tnan\t").replace("\t\t", "\tnan\t")  # twice: runs of tabs overlap
     filled = filled.replace("\t\r\n", "\tnan\r\n").replace("\t\n", "\tnan\n")
@@ -112,7 +111,8 @@ def _parse_rows(filled: str, body: str, lines: Sequence[int], n_cols: int, path:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "empty input file": checked below
-            values = np.loadtxt(io.StringIO(filled), dtype=np.float64, delimiter="\t", comments=None, ndmin=2)
+            # a list of lines parses faster than a file object of the same text, to the same values
+            values = np.loadtxt(filled.split("\n"), dtype=np.float64, delimiter="\t", comments=None, ndmin=2)
         if values.shape == (len(lines), n_cols) or (not lines and values.size == 0):
             return values.reshape(len(lines), n_cols)
     except ValueError:
