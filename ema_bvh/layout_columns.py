@@ -90,25 +90,27 @@ def _triples(columns: np.ndarray | None) -> tuple[int, int] | None:
 
 class TripleBlocks:
     """The blocks of :func:`gather_blocks` for a layout whose coils are runs ``x y z`` (``T1_px T1_py T1_pz
-    T1_ox …``): each block of the track is converted once into a float64 scratch (scaled there when the
-    positions are), the positions copied out three values at a time, and each axis component gathered into a
-    contiguous array, normalised there and stored once.
+    T1_ox …``): each block of the track is converted once into a float64 scratch (scaled there by the
+    position factor and the axis signs), the positions copied out three values at a time (24-byte items), and
+    each axis component divided by the norms straight from the scratch into the output, one long strided loop
+    per component.
 
     Every value goes through the same float64 operations as in :class:`Columns` and :func:`unit_rows`
-    (× factor or sign, then ÷ the norm ``sqrt((x*x + y*y) + z*z)``), so the results are bit for bit the same.
+    (× factor or sign, then ÷ the norm ``sqrt((x*x + y*y) + z*z)``), so the results are bit for bit the same;
+    the columns that are neither are scaled by 1, which changes no value.
     """
 
     def __init__(self, n_columns: int, step: int, pos: tuple[int, int], factor: np.ndarray | None,
                  ori: tuple[int, int] | None, sign: np.ndarray | None, n_coils: int) -> None:
-        self.pos, self.ori, self.sign, self.n_coils = pos, ori, sign, n_coils
+        self.pos, self.ori, self.n_coils = pos, ori, n_coils
         self.scratch = np.empty((step, n_columns))
         self.scale = None
-        if factor is not None:  # the other columns are scaled by 1, which changes no value
+        if factor is not None or sign is not None:  # the other columns are scaled by 1, which changes no value
             self.scale = np.ones(n_columns)
-            base, stride = pos
-            for k in range(3):
-                self.scale[base + k: base + k + stride * n_coils: stride] = factor[k]
-        self.planes = np.empty((4, step, n_coils))  # x, y, z of the axes, then their norm
+            for (base, stride), f in ((pos, factor), (ori, sign)):
+                for k in range(3 if f is not None else 0):
+                    self.scale[base + k: base + k + stride * n_coils: stride] = f[k]
+        self.norm, self.square = np.empty((step, n_coils)), np.empty((step, n_coils))
 
     def block(self, values: np.ndarray, lo: int, hi: int) -> np.ndarray:
         """The frames ``lo:hi`` as float64 (positions scaled): the scratch, valid until the next call."""
@@ -127,7 +129,9 @@ class TripleBlocks:
                           strides=(block.strides[0], 8 * stride))  # each item one coil's x y z
         np.copyto(positions.reshape(n, -1).view("V24"), view)
         bad = None if orientations is None else self._axes_into(orientations, block)
-        if np.isfinite(np.add.reduce(positions, axis=None)):  # a finite sum: every position is finite
+        with np.errstate(over="ignore", invalid="ignore"):  # a check: huge or infinite values end it
+            total = np.add.reduce(positions, axis=None)
+        if np.isfinite(total):  # a finite sum: every position is finite
             return bad
         unfinished = ~finite_rows(positions)
         return unfinished if bad is None else unfinished | bad
@@ -137,21 +141,17 @@ class TripleBlocks:
         n = block.shape[0]
         base, stride = self.ori
         end = base + stride * self.n_coils
-        x, y, z, norm = self.planes[:, :n]
-        for k, plane in enumerate((x, y, z)):
-            if self.sign is None:
-                np.copyto(plane, block[:, base + k:end:stride])
-            else:
-                np.multiply(block[:, base + k:end:stride], self.sign[k], out=plane)
+        x, y, z = (block[:, base + k:end:stride] for k in range(3))
+        norm, square = self.norm[:n], self.square[:n]
         np.multiply(x, x, out=norm)
-        norm += y * y
-        norm += z * z
+        norm += np.multiply(y, y, out=square)
+        norm += np.multiply(z, z, out=square)
         np.sqrt(norm, out=norm)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            for k, plane in enumerate((x, y, z)):
-                np.divide(plane, norm, out=orientations[:, :, k])
-        if norm.min() > 0 and np.isfinite(np.add.reduce(norm, axis=None)):
-            return None
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # no quotient overflows: |x| <= norm
+            for k, component in enumerate((x, y, z)):
+                np.divide(component, norm, out=orientations[:, :, k])
+            if norm.min() > 0 and np.isfinite(np.add.reduce(norm, axis=None)):
+                return None
         bad = ~(norm > 0) | ~np.isfinite(norm)
         orientations[bad] = np.nan
         return bad
