@@ -1,6 +1,6 @@
 """Format speed on a long recording: reading every format beside np.fromfile, BVH write, BVH read vs bvhio.
 
-    python benchmarks/bench_formats.py [--minutes 60] [--text-minutes 5] [--bvhio-frames 20000]
+    python benchmarks/bench_formats.py [--minutes 60] [--text-minutes 5] [--bvhio-frames 20000] [--rounds 5]
 
 Default: a 1-hour, 10-coil, 200 Hz synthetic recording (720,000 frames).
 Targets (issue 2): EST binary read >= 500 MB/s, BVH write <= 15 s on a 2-core
@@ -10,7 +10,9 @@ timed on the first ``--bvhio-frames`` frames (on the full hour it needs about
 Reading (issue 16): MB/s of ``read_recording`` for EST, Carstens .pos, Carstens
 text and NDI .tsv (text formats: the first ``--text-minutes``), each beside
 ``np.fromfile`` of the same bytes and, for EST, ``read_est_track`` (target:
-read_recording within 1.5x of it).  Synthesis is given against filling an array
+read_recording within 1.5x of it): ``--rounds`` rounds in which the calls take
+turns, the fastest round and the median (ratios: of the fastest rounds, and the
+median of the per-round ratios).  Synthesis is given against filling an array
 of the same shape with np.random.  Every ratio is measured in the same run.
 Prints a table; asserts nothing.
 """
@@ -69,10 +71,27 @@ def write_ndi(rec, path: Path) -> None:
     np.savetxt(path, np.stack(cols, axis=1), fmt="%.6f", delimiter="\t", header="\t".join(header), comments="")
 
 
-def reading_rows(rec, text_rec, tmp: Path, est: Path) -> list[tuple]:
-    """read_recording MB/s per format beside np.fromfile (and read_est_track for EST)."""
+def alternated(fns: dict, rounds: int) -> dict[str, np.ndarray]:
+    """Seconds of each call per round, the calls taking turns within every round (so that a busy machine
+    slows them alike and their ratios hold)."""
+    seconds = {name: [] for name in fns}
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            seconds[name].append(time.perf_counter() - t0)
+    return {name: np.array(s) for name, s in seconds.items()}
+
+
+def ratio_note(mine: np.ndarray, ref: np.ndarray) -> str:
+    """``mine / ref`` as the ratio of the fastest rounds and the median of the per-round ratios."""
+    return f"{mine.min() / ref.min():.2f}x (median {np.median(mine / ref):.2f}x)"
+
+
+def reading_rows(rec, text_rec, tmp: Path, est: Path, rounds: int) -> list[tuple]:
+    """read_recording MB/s per format beside np.fromfile (and read_est_track for EST), min and median of
+    ``rounds`` alternated rounds."""
     rows = []
-    _, t_track, _ = measure(read_est_track, est, repeat=3)
     files = [("EST binary", est)]
     pos = tmp / "long.pos"
     write_pos(rec, pos, version="ag50x")
@@ -85,12 +104,19 @@ def reading_rows(rec, text_rec, tmp: Path, est: Path) -> list[tuple]:
     files.append(("NDI .tsv", tsv))
     for name, path in files:
         mb = path.stat().st_size / 1e6
-        _, t, peak = measure(read_recording, path, repeat=3)
-        ref = fromfile_seconds(path)
-        note = f"{mb / t:.0f} MB/s; np.fromfile {mb / ref:.0f} MB/s ({t / ref:.0f}x)"
+        _, _, peak = measure(read_recording, path)
+        fns = {"read_recording": lambda p=path: read_recording(p),
+               "np.fromfile": lambda p=path: np.fromfile(p, dtype=np.uint8)}
         if path == est:
-            note += f"; read_est_track {mb / t_track:.0f} MB/s: read_recording {t / t_track:.1f}x (target <= 1.5x)"
-        rows.append((f"read_recording {name}", f"{mb:.0f} MB", t, peak, note))
+            fns["read_est_track"] = lambda p=path: read_est_track(p)
+        s = alternated(fns, rounds)
+        mine = s["read_recording"]
+        note = (f"{mb / mine.min():.0f} MB/s (median {mb / np.median(mine):.0f}); np.fromfile "
+                f"{mb / s['np.fromfile'].min():.0f} MB/s: {ratio_note(mine, s['np.fromfile'])}")
+        if path == est:
+            note += (f"; read_est_track {mb / s['read_est_track'].min():.0f} MB/s: read_recording "
+                     f"{ratio_note(mine, s['read_est_track'])} (target <= 1.5x)")
+        rows.append((f"read_recording {name}", f"{mb:.0f} MB", mine.min(), peak, note))
     return rows
 
 
@@ -99,6 +125,7 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--text-minutes", type=float, default=5.0)
     ap.add_argument("--bvhio-frames", type=int, default=20000)
+    ap.add_argument("--rounds", type=int, default=5, help="alternated rounds of the reading comparison")
     args = ap.parse_args()
 
     rows = []
@@ -118,7 +145,7 @@ def main() -> None:
         rows.append(("read_est_track (binary)", f"{mb:.0f} MB", t, peak,
                      f"{mb / t:.0f} MB/s (target >= 500); np.fromfile {mb / ref:.0f} MB/s ({t / ref:.1f}x)"))
         text_rec = rec.frames(slice(0, int(args.text_minutes * 60 * rec.sample_rate)))
-        rows += reading_rows(rec, text_rec, tmp, est)
+        rows += reading_rows(rec, text_rec, tmp, est, args.rounds)
 
         multi = tmp / "long.bvh"
         _, t, peak = measure(write_bvh, rec, multi)
