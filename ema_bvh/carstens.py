@@ -22,7 +22,7 @@ import numpy as np
 
 from ._files import map_input, read_input
 from ._scan import is_plain_number
-from .carstens_fields import FIELDS, carstens_arrays, inactive_channels
+from .carstens_fields import FIELDS, carstens_arrays, inactive_channels, runs
 from .errors import EmaFormatError, SettingsError
 from .recording import Recording
 
@@ -224,14 +224,14 @@ def raw_to_recording(
     if keep.size != n_ch:
         raw, inactive = raw[:, keep], inactive[keep]
     names = [names[i] for i in keep]
-    arrays = carstens_arrays(raw)
+    arrays = carstens_arrays(raw, unused=inactive)  # their positions and axes become NaN below
     valid = arrays.finite & ~inactive[None, :]
     if rms_max is not None:
         with np.errstate(invalid="ignore"):
             valid &= ~(arrays.extra["rms"] > rms_max)
-    if inactive.any():
-        arrays.positions[:, inactive] = np.nan
-        arrays.axes[:, inactive] = np.nan
+    for run in runs(np.flatnonzero(inactive)):  # a pass per run of sockets, not a boolean-mask index
+        arrays.positions[:, run] = np.nan
+        arrays.axes[:, run] = np.nan
     meta = dict(meta)
     meta.update(
         units="mm",

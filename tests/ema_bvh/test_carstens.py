@@ -304,17 +304,20 @@ def test_to_canonical_components_is_einsum_bit_for_bit(matrix):
     assert np.array_equal(finite, np.isfinite(v).all(axis=-1))
 
 
-def test_inactive_channels_is_all_zero_over_frames_and_fields(monkeypatch):
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_inactive_channels_is_all_zero_over_frames_and_fields(monkeypatch, dtype):
     import ema_rig.ema_bvh.carstens_fields as fields
 
     monkeypatch.setattr(fields, "_HEAD_FRAMES", 3)
-    monkeypatch.setattr(fields, "_CHUNK_FRAMES", 4)
-    raw = np.zeros((30, 6, 7), np.float32)
+    raw = np.zeros((30, 8, 7), dtype)
     raw[:, 0] = 1.0
     raw[20, 1, 4] = -2.0  # zero in the first frames, a value late
     raw[29, 2, 6] = np.nan  # NaN is not zero
     raw[5, 3, 0] = -0.0  # -0 is
     raw[2, 4, 2] = 7.0
-    assert fields.inactive_channels(raw).tolist() == np.all(raw == 0.0, axis=(0, 2)).tolist()
-    assert fields.inactive_channels(raw).tolist() == [False, False, False, True, False, True]
-    assert fields.inactive_channels(raw[:0]).tolist() == [False] * 6
+    raw[9, 6, 1] = np.finfo(dtype).tiny / 4  # a subnormal is not zero either
+    expected = np.all(raw == 0.0, axis=(0, 2)).tolist()
+    assert expected == [False, False, False, True, False, True, False, True]
+    assert fields.inactive_channels(raw).tolist() == expected
+    assert fields.inactive_channels(raw[:, ::-1]).tolist() == expected[::-1]  # strided channels
+    assert fields.inactive_channels(raw[:0]).tolist() == [False] * 8
