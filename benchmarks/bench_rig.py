@@ -1,6 +1,8 @@
 """Time the Blender rig: building it, and playing it back with ``scene.frame_set``.
 
-Run: ``python benchmarks/bench_rig.py [--tongue 10000] [--jaw 7000] [--frames 2000] [--blend model.blend]``.
+Run: ``python benchmarks/bench_rig.py [--tongue 10000] [--jaw 7000] [--frames 2000] [--blend model.blend]``;
+``--defaults``: instead, the rigs users get by default (built-in anatomy, collision on) of the built-in
+speaker, AG501 0021 and MOCHA fsew0_001, each beside itself without the collision.
 
 (b) build: ``build_rig`` on a 10 s synthetic recording with a 10k-vertex tongue
 and 7k-vertex mandible and maxilla (procedural meshes at those sizes, given as
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -109,6 +112,48 @@ def play(scene, n_frames: int) -> float:
     return time.perf_counter() - t0
 
 
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+
+
+def default_rigs(bpy, runs: int) -> None:
+    """Playback of the rigs users get by default (built-in anatomy, collision on), beside the same rig without it.
+
+    The built-in speaker, and AG501 0021 and MOCHA fsew0_001 when ``../shared/data`` is there; every whole
+    scene frame of the recording, the two states in turn, ``runs`` times.
+    """
+    from ema_rig.ema_bvh import read_recording
+    from ema_rig.ema_bvh.synth import synthetic_speaker
+    from ema_rig.rigging.blender.collision import find_collision
+    from ema_rig.rigging.blender.rig import build_rig
+    from ema_rig.rigging.geometry.roles import ROLE_PRESETS
+    from ema_rig.rigging.plan.spec import RigSpec
+
+    cases = {"built-in speaker": lambda: (synthetic_speaker(duration_s=20.0)[0], {})}
+    if DATA.is_dir():
+        cases["AG501 0021"] = lambda: (read_recording(DATA / "ag501/0021.pos"), {"roles": ROLE_PRESETS["ag501-reidy"]})
+        cases["MOCHA fsew0_001"] = lambda: (read_recording(DATA / "mocha/fsew0_001_reconstructed_binary.ema",
+                                                           layout="mocha"), {})
+    print(f"\ndefault rigs (built-in anatomy), every whole frame, {runs} runs of each state in turn:")
+    print(f"| {'rig':<18} | {'tongue':>7} | {'frames':>6} | {'off: frames/s':>13} | {'on: frames/s':>12} |"
+          f" {'on / off (min / median)':>23} |")
+    print(f"|{'-' * 20}|{'-' * 9}|{'-' * 8}|{'-' * 15}|{'-' * 14}|{'-' * 25}|")
+    for name, make in cases.items():
+        bpy.ops.wm.read_homefile(use_empty=True)
+        rec, roles = make()
+        rig = build_rig(rec, RigSpec.from_recording(rec, **roles))
+        scene = bpy.context.scene
+        n = int(scene.frame_end - scene.frame_start)
+        mod = find_collision(rig)[0]
+        secs: dict[bool, list[float]] = {False: [], True: []}
+        for _ in range(runs):
+            for on in (False, True):
+                mod.show_viewport = on
+                secs[on].append(play(scene, n))
+        ratio = np.array(secs[True]) / np.array(secs[False])
+        print(f"| {name:<18} | {len(rig.tongue.data.vertices):>7} | {n:>6} | {n / min(secs[False]):>13.0f} |"
+              f" {n / min(secs[True]):>12.0f} | {ratio.min():>10.2f} / {np.median(ratio):>10.2f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tongue", type=int, default=10000, help="procedural tongue vertices")
@@ -116,9 +161,16 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=2000, help="frames to play back")
     ap.add_argument("--blend", help="artimate model.blend: use its meshes instead of procedural ones")
     ap.add_argument("--runs", type=int, default=5, help="playback runs of every variant, in turn")
+    ap.add_argument("--defaults", action="store_true",
+                    help="only the default rigs (built-in anatomy, collision on and off) of the built-in speaker, "
+                         "AG501 and MOCHA")
     args = ap.parse_args()
 
     import bpy
+
+    if args.defaults:
+        default_rigs(bpy, args.runs)
+        return
 
     from ema_rig.ema_bvh.synth import synthetic_speaker
     from ema_rig.rigging.blender.coils import add_recording
