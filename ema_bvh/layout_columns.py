@@ -107,8 +107,11 @@ class TripleBlocks:
         self.scale = None
         if factor is not None or sign is not None:  # the other columns are scaled by 1, which changes no value
             self.scale = np.ones(n_columns)
-            for (base, stride), f in ((pos, factor), (ori, sign)):
-                for k in range(3 if f is not None else 0):
+            for run, f in ((pos, factor), (ori, sign)):
+                if run is None or f is None:  # no axis channels (then no signs to apply), or nothing to scale
+                    continue
+                base, stride = run
+                for k in range(3):
                     self.scale[base + k: base + k + stride * n_coils: stride] = f[k]
         self.norm, self.square = np.empty((step, n_coils)), np.empty((step, n_coils))
 

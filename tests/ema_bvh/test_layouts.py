@@ -320,13 +320,18 @@ def _regular_track(n_frames=50, seed=4, dtype=np.float64):
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 @pytest.mark.parametrize("axes", [None, ("-x", "y", "-z")])
 @pytest.mark.parametrize("block_values", [7, 1 << 16])
+@pytest.mark.parametrize("axis_channels", [True, False])
 @pytest.mark.filterwarnings("ignore:overflow")
-def test_triple_blocks_match_columns(monkeypatch, dtype, axes, block_values):
+def test_triple_blocks_match_columns(monkeypatch, dtype, axes, block_values, axis_channels):
     import ema_rig.ema_bvh.layout_columns as layout_columns
 
     t = _regular_track(dtype=dtype)
-    coils = {f"c{c}": {"position": [f"c{c}_p{k}" for k in "xyz"], "orientation": [f"c{c}_o{k}" for k in "xyz"],
-                       "extra": {"rms": f"c{c}_rms"}} for c in range(3)}
+    coils = {f"c{c}": {"position": [f"c{c}_p{k}" for k in "xyz"], "extra": {"rms": f"c{c}_rms"}}
+             for c in range(3)}
+    for c in range(3) if axis_channels else ():
+        coils[f"c{c}"]["orientation"] = [f"c{c}_o{k}" for k in "xyz"]
+    if axes is None and not axis_channels:
+        axes = ("x", "y", "z")  # a layout without axis channels is given, not detected
     layout = None if axes is None else Layout.from_dict({"axes": list(axes), "coils": coils})
     monkeypatch.setattr(layout_columns, "BLOCK_VALUES", block_values)
     made = []
@@ -337,9 +342,11 @@ def test_triple_blocks_match_columns(monkeypatch, dtype, axes, block_values):
     monkeypatch.setattr(layout_columns, "_triple_blocks", lambda *a: None)
     slow = est_to_recording(t, layout=layout)
     _assert_same_recording(fast, slow)
-    for name in ("positions", "orientations"):  # bit for bit, NaN and the sign of zero included
+    assert (fast.orientations is None) == (not axis_channels)
+    for name in ("positions", "orientations") if axis_channels else ("positions",):  # bit for bit, NaN, -0 too
         assert np.array_equal(getattr(fast, name).view(np.uint64), getattr(slow, name).view(np.uint64))
-    assert not fast.valid[[5, 6, 7, 8, 9, 13]].all(axis=1).any()
+    bad = [5, 6, 7, 8, 9, 13] if axis_channels else [5, 6, 13]  # rows 7-9: axis values only
+    assert not fast.valid[bad].all(axis=1).any()
 
 
 
