@@ -148,8 +148,8 @@ def search(bpy, repeats: int = 5) -> None:
     make this query; inside Blender it runs on ``mathutils.bvhtree`` (a stock
     Blender has no scipy), outside it can use the scipy KD-tree search.
     """
-    from ema_rig.rigging.blender.collision import _bvh_nearest
     from ema_rig.rigging.blender.parts import mesh_triangles
+    from ema_rig.rigging.blender.penetration import bvh_nearest
     from ema_rig.rigging.mesh.collision import MeshDistance
 
     print("\nexact depth of every tongue vertex (bind pose), median of", repeats, "runs:")
@@ -167,7 +167,7 @@ def search(bpy, repeats: int = 5) -> None:
             for kind in ("bvh", "scipy"):
                 md = MeshDistance(xv / s, xf, max_distance_mm=15.0)  # fresh: tree building counts too
                 t0 = time.perf_counter()
-                depth[kind] = md.depth(p, _bvh_nearest(md) if kind == "bvh" else None)
+                depth[kind] = md.depth(p, bvh_nearest(md) if kind == "bvh" else None)
                 times[kind].append(time.perf_counter() - t0)
         a, b = np.median(times["bvh"]), np.median(times["scipy"])
         same = np.allclose(depth["bvh"], depth["scipy"], atol=1e-4)

@@ -104,8 +104,8 @@ def write_fcurve(channels: Any, data_path: str, index: int, frames: np.ndarray, 
 
 def write_fcurves(channels: Any, data_path: str, frames: np.ndarray, values: np.ndarray, *,
                   indices: Sequence[int] | None = None, interpolation: int = LINEAR,
-                  held: np.ndarray | None = None, group: str = "", scale: float | None = None) -> list[Any]:
-    """F-curves ``data_path[indices[j]]`` keyed at ``frames`` with the columns ``values[:, j]`` (× ``scale``).
+                  held: np.ndarray | None = None, group: str = "") -> list[Any]:
+    """F-curves ``data_path[indices[j]]`` keyed at ``frames`` with the columns ``values[:, j]``.
 
     Two writes per curve: ``co_ui`` sets each key and moves its handles by as much,
     and fresh keys are all zero, so the handles land on the key (sorted linear keys:
@@ -128,7 +128,7 @@ def write_fcurves(channels: Any, data_path: str, frames: np.ndarray, values: np.
         fc = channels.fcurves.new(data_path, index=index, group_name=group)
         points = fc.keyframe_points
         points.add(n)
-        co[:, 1] = values[:, j] if scale is None else values[:, j] * scale
+        co[:, 1] = values[:, j]
         points.foreach_set("co_ui", flat)
         points.foreach_set("interpolation", ipo)
         if types is not None:

@@ -39,7 +39,7 @@ from ...ema_bvh.errors import EmaError, SettingsError
 from ..outputs.glb import add_weights_animation
 from ..outputs.paths import check_output_path
 from ..outputs.trs_split import continuous_quaternions, split_shear
-from .anim import new_channels, write_fcurve
+from .anim import new_channels, write_fcurves
 from .export_residual import add_residual_keys, extra_modifiers, residual_offsets, skin_weights
 from .rig_read import recording_collection_of, sample_frames
 
@@ -134,16 +134,12 @@ def _key_object(ob: bpy.types.Object, frames: np.ndarray, worlds: np.ndarray, cr
     ob.location, ob.rotation_quaternion, ob.scale = parts[0]
     bag = _channels(ob, created)
     loc = np.array([p[0][:] for p in parts])
-    for i in range(3):
-        write_fcurve(bag, "location", i, frames, loc[:, i], group=ob.name)
+    write_fcurves(bag, "location", frames, loc, group=ob.name)
     if location_only:
         return
     quat = continuous_quaternions(np.array([p[1][:] for p in parts]))
-    scale = np.array([p[2][:] for p in parts])
-    for i in range(4):
-        write_fcurve(bag, "rotation_quaternion", i, frames, quat[:, i], group=ob.name)
-    for i in range(3):
-        write_fcurve(bag, "scale", i, frames, scale[:, i], group=ob.name)
+    write_fcurves(bag, "rotation_quaternion", frames, quat, group=ob.name)
+    write_fcurves(bag, "scale", frames, np.array([p[2][:] for p in parts]), group=ob.name)
 
 
 def _clean_copy(ob: bpy.types.Object, name: str, part: str, coll: bpy.types.Collection,
@@ -218,12 +214,10 @@ def _baked_armature(rig: Any, coll: bpy.types.Collection, frames: np.ndarray, po
         shear, name = f"{b.name}.shear", b.name
         ob.pose.bones[shear].rotation_mode = ob.pose.bones[name].rotation_mode = "QUATERNION"
         base = f'pose.bones["{shear}"]'
-        for k in range(3):
-            write_fcurve(bag, f"{base}.location", k, frames, loc[:, i, k], group=shear)
-            write_fcurve(bag, f"{base}.scale", k, frames, scale[:, i, k], group=shear)
-        for k in range(4):
-            write_fcurve(bag, f"{base}.rotation_quaternion", k, frames, q_parent[:, i, k], group=shear)
-            write_fcurve(bag, f'pose.bones["{name}"].rotation_quaternion', k, frames, q_child[:, i, k], group=name)
+        write_fcurves(bag, f"{base}.location", frames, loc[:, i], group=shear)
+        write_fcurves(bag, f"{base}.scale", frames, scale[:, i], group=shear)
+        write_fcurves(bag, f"{base}.rotation_quaternion", frames, q_parent[:, i], group=shear)
+        write_fcurves(bag, f'pose.bones["{name}"].rotation_quaternion', frames, q_child[:, i], group=name)
     return ob
 
 

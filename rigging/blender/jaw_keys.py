@@ -6,7 +6,7 @@ import bpy
 import numpy as np
 
 from ..plan.rig_plan import RigPlan
-from .anim import new_channels, write_fcurve
+from .anim import new_channels, write_fcurve, write_fcurves
 
 __all__ = ["JAW_PROPS", "key_jaw_pivot", "key_jaw_values"]
 
@@ -24,8 +24,7 @@ def key_jaw_pivot(pivot: bpy.types.Object, plan: RigPlan, frames: np.ndarray, s:
     bag = new_channels(pivot, action, "EMA jaw hinge")
     loc = (motion.hinge_mm + motion.translation_mm) * s
     held = ~motion.valid
-    for i in range(3):
-        write_fcurve(bag, "location", i, frames, loc[:, i], held=held, group="EMA jaw")
+    write_fcurves(bag, "location", frames, loc, held=held, group="EMA jaw")
     write_fcurve(bag, "rotation_euler", 0, frames, np.radians(motion.opening_deg), held=held, group="EMA jaw")
 
 
