@@ -115,8 +115,6 @@ def _missing_tongue_error(found: Mapping[str, str], coils: Sequence[str]) -> Val
 
 def coil_medians(rec: Recording) -> np.ndarray:
     """Each coil's median position over its valid samples ``(C, 3)`` mm; NaN for a coil never valid."""
-    if rec.n_frames and rec.valid.all():  # one median over the whole array: the same values, fewer copies
-        return np.median(rec.positions, axis=0).astype(np.float64, copy=False)
     out = np.full((rec.n_coils, 3), np.nan)
     for i in range(rec.n_coils):
         ok = rec.valid[:, i]

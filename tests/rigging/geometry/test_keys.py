@@ -104,6 +104,6 @@ def test_the_written_out_cross_product_is_np_cross_to_the_bit():
         q[..., 1:] = np.cross(a, unit)
         norm = np.linalg.norm(q, axis=-1)
         ok = norm > 1e-9
-        got = keys.swing_quaternions(n, rest=rest)
+        got = keys.swing_quaternions(n.reshape(1, -1, 3), rest=rest).reshape(q.shape)  # one frame: no sign flips
         expected = q[ok] / norm[ok][:, None]
-        np.testing.assert_array_equal(np.abs(got[ok]), np.abs(expected))  # signs: made continuous per coil
+        np.testing.assert_array_equal(got[ok], expected)
