@@ -173,14 +173,16 @@ def _shrinkwrap(rig, name: str, group: str, idx: np.ndarray, offset_m: float) ->
 def _pose_positions(rig, n_poses: int) -> list[np.ndarray]:
     """Tongue vertex positions (its own space) the armature gives at ``n_poses`` samples spread over the recording.
 
-    Evaluated before the collision modifier exists; none without a recording collection.  The scene frame is restored.
+    Evaluated before the collision modifier exists; none without a recording collection.  The samples' frames
+    are the rig's own (``rig.frames``, set by the build) or else read from the coils' keys.  The scene frame is
+    restored.
     """
     from .rig_read import sample_frames
 
     coll = rig.recording_collection
     if coll is None or n_poses < 1:
         return []
-    frames = np.asarray(sample_frames(coll), dtype=np.float64)
+    frames = np.asarray(sample_frames(coll) if rig.frames is None else rig.frames, dtype=np.float64)
     if not len(frames):
         return []
     picks = frames[np.unique(np.linspace(0, len(frames) - 1, n_poses + 2)[1:-1].round().astype(int))]
@@ -245,7 +247,7 @@ def _nodes(rig, near: np.ndarray, facing: np.ndarray, signed_mm: np.ndarray, off
         me.attributes.new(ball_attribute(k), "FLOAT_VECTOR", "POINT").data.foreach_set("vector", centre.ravel())
         me.attributes.new(radius_attribute(k), "FLOAT", "POINT").data.foreach_set("value", radius)
     tree = collision_tree(f"{COLLISION_MODIFIER} {rig.tongue.name}", rig.maxilla, facing_group=COLLISION_PROJECT_GROUP,
-                          near_group=COLLISION_GROUP, offset=offset * s, limit=limit * s, balls=len(balls),
+                          offset=offset * s, limit=limit * s, balls=len(balls),
                           same_space=_same_space(rig.tongue, rig.maxilla))
     try:
         mod = rig.tongue.modifiers.new(COLLISION_MODIFIER, "NODES")

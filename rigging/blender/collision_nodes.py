@@ -121,8 +121,8 @@ def radius_attribute(k: int) -> str:
     return f"{PREFIX}radius{k}"
 
 
-def collision_tree(name: str, maxilla: bpy.types.Object, *, facing_group: str, near_group: str,
-                   offset: float, limit: float, balls: int, same_space: bool = False) -> bpy.types.NodeTree:
+def collision_tree(name: str, maxilla: bpy.types.Object, *, facing_group: str, offset: float, limit: float,
+                   balls: int, same_space: bool = False) -> bpy.types.NodeTree:
     """The node group of the two-stage collision against ``maxilla`` (``offset``, ``limit`` in the tongue's units).
 
     ``balls``: how many safe balls per vertex the point attributes hold (at least 1).  ``same_space``: the
@@ -132,18 +132,16 @@ def collision_tree(name: str, maxilla: bpy.types.Object, *, facing_group: str, n
         raise SettingsError(f"need at least one safe ball, got {balls}")
     t = _Tree(name)
     try:
-        _stages(t, maxilla, facing_group, near_group, offset, limit, balls, same_space)
+        _stages(t, maxilla, facing_group, offset, limit, balls, same_space)
     except BaseException:  # a half-built group is not left behind
         bpy.data.node_groups.remove(t.ng)
         raise
     return t.ng
 
 
-def _stages(t: _Tree, maxilla: bpy.types.Object, facing_group: str, near_group: str, offset: float, limit: float,
-            balls: int, same_space: bool) -> None:
+def _stages(t: _Tree, maxilla: bpy.types.Object, facing_group: str, offset: float, limit: float, balls: int,
+            same_space: bool) -> None:
     """Fill ``t`` with the selection and the two stages (see :func:`collision_tree`)."""
-    ng = t.ng
-    g_in = t.node("NodeGroupInput")
     info = t.node("GeometryNodeObjectInfo", {"Object": maxilla}, transform_space="ORIGINAL")
     target = info.outputs["Geometry"]
     # selection (evaluated on every vertex, so only cheap fields): outside all its safe balls (a vertex outside
@@ -155,28 +153,26 @@ def _stages(t: _Tree, maxilla: bpy.types.Object, facing_group: str, near_group: 
         out = t.greater(t.vec("DISTANCE", here, t.attribute(ball_attribute(k), "FLOAT_VECTOR")),
                         t.attribute(radius_attribute(k), "FLOAT"), equal=True)
         may = out if may is None else t.logic("AND", may, out)
-    out = g_in.outputs["Geometry"]
+    to_max = from_max = None
+    q = here
+    if not same_space:  # the matrices once, for both stages
+        own = t.node("GeometryNodeObjectInfo", {"Object": (t.node("GeometryNodeSelfObject"), "Self Object")},
+                     transform_space="ORIGINAL")
+        to_max = t.node("FunctionNodeMatrixMultiply", {
+            0: (t.node("FunctionNodeInvertMatrix", {"Matrix": (info, "Transform")}), "Matrix"), 1: (own, "Transform")})
+        from_max = t.node("FunctionNodeMatrixMultiply", {
+            0: (t.node("FunctionNodeInvertMatrix", {"Matrix": (own, "Transform")}), "Matrix"), 1: (info, "Transform")})
+        q = t.node("FunctionNodeTransformPoint", {"Vector": here, "Transform": (to_max, "Matrix")}).outputs[0]
+    facing = t.logic("AND", may, t.greater(t.attribute(facing_group, "FLOAT"), 0.5))
+    out = (t.node("NodeGroupInput"), "Geometry")
     for both in (False, True):  # stage 1, then stage 2 on its result (normals again, as the second Shrinkwrap)
-        normal = t.node("GeometryNodeInputNormal").outputs["Normal"]
-        if same_space:
-            q, d, from_max = here, normal, None
-        else:
-            own = t.node("GeometryNodeObjectInfo", {"Object": (t.node("GeometryNodeSelfObject"), "Self Object")},
-                         transform_space="ORIGINAL")
-            to_max = t.node("FunctionNodeMatrixMultiply", {
-                0: (t.node("FunctionNodeInvertMatrix", {"Matrix": (info, "Transform")}), "Matrix"),
-                1: (own, "Transform")})
-            from_max = t.node("FunctionNodeMatrixMultiply", {
-                0: (t.node("FunctionNodeInvertMatrix", {"Matrix": (own, "Transform")}), "Matrix"),
-                1: (info, "Transform")})
-            q = t.node("FunctionNodeTransformPoint", {"Vector": here, "Transform": (to_max, "Matrix")}).outputs[0]
+        d = t.node("GeometryNodeInputNormal").outputs["Normal"]
+        if to_max is not None:
             d = t.vec("NORMALIZE", t.node("FunctionNodeTransformDirection", {
-                "Direction": normal, "Transform": (to_max, "Matrix")}).outputs[0])
-        group = near_group if both else facing_group
-        selection = t.logic("AND", may, t.greater(t.attribute(group, "FLOAT"), 0.5)) if not both else may
-        out = _set_moved(t, out, selection, q, d, here, target, both, offset, limit, from_max)
-    g_out = t.node("NodeGroupOutput")
-    ng.links.new(out, g_out.inputs["Geometry"])
+                "Direction": d, "Transform": (to_max, "Matrix")}).outputs[0])
+        # stage 2 takes every near vertex outside its balls: the near group is ball 0's endless radius
+        out = _set_moved(t, out, may if both else facing, q, d, here, target, both, offset, limit, from_max)
+    t.ng.links.new(out, t.node("NodeGroupOutput").inputs["Geometry"])
 
 
 def _set_moved(t: _Tree, geometry, selection, q, d, here, target, both: bool, offset: float, limit: float,

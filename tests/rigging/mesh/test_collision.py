@@ -242,6 +242,32 @@ def test_nodes_collision_moves_what_the_shrinkwraps_move(bpy, bc):
     np.testing.assert_allclose(_evaluated(bpy, rig, frames), got, atol=1e-9)
 
 
+def test_nodes_collision_through_the_object_transforms(bpy, bc):
+    """A maxilla object moved and turned, its mesh moved back (the same surface in the world): the tree then
+    goes through the transform nodes and moves the tongue where the plain tree moved it."""
+    from mathutils import Matrix
+
+    from ema_rig.rigging.blender.rig import build_rig
+    from ema_rig.rigging.blender.rig_read import sample_frames
+
+    rec, truth = synthetic_speaker(duration_s=1.0, head_motion=False)
+    low = np.array([0.0, 0.0, DROP_MM])
+    rig = build_rig(rec, RigSpec.from_recording(rec, collision=False),
+                    meshes={"maxilla": procedural_maxilla(-low, truth.palate - low)})
+    frames = sample_frames(rig.recording_collection)[::4]
+    armature = _evaluated(bpy, rig, frames)
+    bc.add_collision(rig)
+    plain = _evaluated(bpy, rig, frames)
+    turn = Matrix.Translation((0.01, -0.02, 0.005)) @ Matrix.Rotation(0.3, 4, "Z") @ Matrix.Rotation(-0.2, 4, "X")
+    rig.maxilla.data.transform(turn.inverted())
+    rig.maxilla.matrix_world = turn @ rig.maxilla.matrix_world
+    mods = bc.add_collision(rig)
+    assert any(n.bl_idname == "FunctionNodeTransformPoint" for n in mods[0].node_group.nodes)
+    through = _evaluated(bpy, rig, frames)
+    assert (np.linalg.norm(plain - armature, axis=2) > 1e-9).sum() > 100  # a real test: vertices move
+    np.testing.assert_allclose(through, plain, atol=2e-6)  # metres: float32 rounding of the turned meshes
+
+
 def test_build_rig_collision_flag_and_failure(bpy, bc, monkeypatch):
     from ema_rig.rigging.blender import rig as blender_rig
 
