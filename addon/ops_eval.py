@@ -15,8 +15,6 @@ from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 from ..ema_bvh.errors import SettingsError
 from .props import active_recording, poll_recording, report_failure
 
-#: What a failed evaluation, export or label import may raise.
-
 
 def _rig_collection(context: bpy.types.Context) -> bpy.types.Collection | None:
     from ..rigging.blender.rig import rig_collections

@@ -23,7 +23,6 @@ __all__ = ["CLASSES", "RMS_PROP", "incisal_point", "recording_palate"]
 
 #: Custom property on a registered maxilla: the fit's RMS residual (mm), shown in the panel.
 RMS_PROP = "ema_registration_rms_mm"
-#: What a failed call may raise: bad settings or data, missing optional modules (scipy, trimesh, pymeshlab).
 #: Points of the palate contour, evenly spaced by arc length (so the fit weighs the palate evenly).
 CONTOUR_POINTS = 64
 

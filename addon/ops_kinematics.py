@@ -13,7 +13,6 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 from ..ema_bvh.errors import SettingsError
 from .props import active_recording, poll_recording, report_failure
 
-#: What a failed measurement may raise (EmaFormatError is a ValueError).
 
 class EMA_OT_add_signals(bpy.types.Operator):
     """Compute kinematic signals (speeds, distances …) and key them as custom properties of the rig's

@@ -15,7 +15,6 @@ from ..ema_bvh.errors import SettingsError
 from .props import active_recording, report_failure
 from .props_rig import PRESET_ITEMS
 
-#: What a failed start or stop may raise (LiveError is a RuntimeError).
 _BIND_ITEMS = (
     ("STREAM", "First Second", "Build a new rig on the first second of the stream"),
     ("RECORDING", "Active Recording", "Drive the active recording's coils and rig (its bind pose)"),

@@ -14,7 +14,6 @@ from .props import active_recording, poll_recording, report_failure
 from .props_rig import PRESET_ITEMS, recording_coils, set_roles
 from .rig_spec import detect_roles, mesh_arrays_from_props, remember_roles, spec_from_props
 
-#: What a failed build may raise: bad input files, bad settings, Blender refusing something.
 
 class EMA_OT_build_rig(bpy.types.Operator):
     """Build (or rebuild) the tongue and jaw rig of the active recording from the Rig panel's settings"""

@@ -322,8 +322,3 @@ def _remove_id(block: bpy.types.ID) -> None:
         bpy.data.actions.remove(block)
     elif isinstance(block, bpy.types.Collection):
         bpy.data.collections.remove(block)
-
-
-# ----------------------------------------------------------------- armatures (BVH imported by Blender)
-
-

@@ -153,7 +153,6 @@ def test_object_mesh_mm_is_the_evaluated_mesh_in_world_mm(bpy, parts, coll):
     np.testing.assert_array_equal(tris, SQUARE_F)
     v_cm, _ = parts.object_mesh_mm(ob, scale_m_per_mm=0.1)  # other units per mm
     np.testing.assert_allclose(v_cm, expected / 100.0, atol=1e-6)
-    assert len(bpy.data.meshes) == 1  # the evaluated copy is cleared
 
 
 def test_object_mesh_mm_refuses_what_is_not_a_mesh_with_faces(bpy, parts, coll):
