@@ -197,6 +197,16 @@ def test_collision_removes_penetration(bpy, bc, pen):
     assert not [a.name for a in rig.tongue.data.attributes if a.name.startswith("ema_collision_")]
 
 
+def _pressed_rig(duration_s: float):
+    """The synthetic speaker's rig without collision, its maxilla ``DROP_MM`` low (the tongue presses into it)."""
+    from ema_rig.rigging.blender.rig import build_rig
+
+    rec, truth = synthetic_speaker(duration_s=duration_s, head_motion=False)  # head frame = world, incisor at 0
+    low = np.array([0.0, 0.0, DROP_MM])
+    return build_rig(rec, RigSpec.from_recording(rec, collision=False),
+                     meshes={"maxilla": procedural_maxilla(-low, truth.palate - low)})
+
+
 def _evaluated(bpy, rig, frames) -> np.ndarray:
     from ema_rig.rigging.blender.anim import evaluated_vertices, goto_frame
 
@@ -214,13 +224,9 @@ def test_nodes_collision_moves_what_the_shrinkwraps_move(bpy, bc):
     left; the rare differences are vertices the armature puts on the surface itself (within a micrometre),
     which either side of it resolves.
     """
-    from ema_rig.rigging.blender.rig import build_rig
     from ema_rig.rigging.blender.rig_read import sample_frames
 
-    rec, truth = synthetic_speaker(duration_s=2.0, head_motion=False)
-    low = np.array([0.0, 0.0, DROP_MM])
-    rig = build_rig(rec, RigSpec.from_recording(rec, collision=False),
-                    meshes={"maxilla": procedural_maxilla(-low, truth.palate - low)})
+    rig = _pressed_rig(2.0)
     frames = sample_frames(rig.recording_collection)[::2]
     armature = _evaluated(bpy, rig, frames)
     bc.add_collision(rig, method="shrinkwrap")
@@ -247,13 +253,9 @@ def test_nodes_collision_through_the_object_transforms(bpy, bc):
     goes through the transform nodes and moves the tongue where the plain tree moved it."""
     from mathutils import Matrix
 
-    from ema_rig.rigging.blender.rig import build_rig
     from ema_rig.rigging.blender.rig_read import sample_frames
 
-    rec, truth = synthetic_speaker(duration_s=1.0, head_motion=False)
-    low = np.array([0.0, 0.0, DROP_MM])
-    rig = build_rig(rec, RigSpec.from_recording(rec, collision=False),
-                    meshes={"maxilla": procedural_maxilla(-low, truth.palate - low)})
+    rig = _pressed_rig(1.0)
     frames = sample_frames(rig.recording_collection)[::4]
     armature = _evaluated(bpy, rig, frames)
     bc.add_collision(rig)
@@ -326,13 +328,9 @@ def test_measure_on_a_hand_made_case(bpy, bc, pen):
 def test_evaluation_reports_penetration(bpy, bc, pen):
     """``evaluate_rig`` measures the penetration in its own pass, equal to ``measure_penetration`` on those samples."""
     from ema_rig.rigging.blender.evaluate import evaluate_rig
-    from ema_rig.rigging.blender.rig import build_rig
     from ema_rig.rigging.cli.evaluate import format_result
 
-    rec, truth = synthetic_speaker(duration_s=1.0, head_motion=False)
-    low = np.array([0.0, 0.0, DROP_MM])
-    rig = build_rig(rec, RigSpec.from_recording(rec, collision=False),
-                    meshes={"maxilla": procedural_maxilla(-low, truth.palate - low)})
+    rig = _pressed_rig(1.0)
     res = evaluate_rig(rig, frames=60)
     got = res["palate_penetration"]
     assert got["collision"] is False and got["tolerance_mm"] == 1e-3
