@@ -91,9 +91,7 @@ def carstens_arrays(raw: np.ndarray, unused: np.ndarray | None = None) -> Carste
         del fields
         axes, axes_finite = to_canonical_components(_axis_components(extra["phi"], extra["theta"], unused),
                                                     CARSTENS_TO_CANONICAL)
-    finite &= axes_finite
-    finite &= np.isfinite(extra["phi"])
-    finite &= np.isfinite(extra["theta"])
+    finite &= axes_finite  # also phi and theta: cos and sin of a non-finite angle are NaN (unused: all zero)
     return CarstensArrays(positions, axes, finite, extra)
 
 
