@@ -78,30 +78,16 @@ def bare_armature(bpy, rig, n_frames: int):
             tongue.modifiers.remove(mod)
     tongue.modifiers[0].object = arm
     scene.collection.objects.link(tongue)
-    action = bpy.data.actions.new("bare armature")
-    arm.animation_data_create().action = action
+    from ema_rig.rigging.blender.anim import new_channels, write_fcurves
+
+    bag = new_channels(arm, bpy.data.actions.new("bare armature"))
     frames = np.arange(1, n_frames + 1, dtype=np.float64)
-    for k, pb in enumerate(arm.pose.bones):
+    for k, pb in enumerate(arm.pose.bones):  # keyed as the rig's own curves are (linear, bulk writes)
         angle = 0.2 * np.sin(frames / 7.0 + k)
-        quat = [np.cos(angle / 2), np.sin(angle / 2), np.zeros_like(frames), np.zeros_like(frames)]
-        for i, values in enumerate(quat):
-            fc = _fcurve(action, arm, f'pose.bones["{pb.name}"].rotation_quaternion', i)
-            fc.keyframe_points.add(n_frames)
-            fc.keyframe_points.foreach_set("co", np.column_stack([frames, values]).ravel())
-            fc.update()
+        quat = np.column_stack([np.cos(angle / 2), np.sin(angle / 2), np.zeros_like(frames), np.zeros_like(frames)])
+        write_fcurves(bag, f'pose.bones["{pb.name}"].rotation_quaternion', frames, quat)
     scene.frame_start, scene.frame_end = 1, n_frames
     return scene
-
-
-def _fcurve(action, ob, path: str, index: int):
-    """An F-curve of ``action`` on ``ob`` (Blender 5.0 keeps them only in a slot's channel bag)."""
-    if hasattr(action, "fcurves"):
-        return action.fcurves.new(path, index=index)
-    from bpy_extras import anim_utils
-
-    slot = ob.animation_data.action_slot or action.slots.new(id_type="OBJECT", name=ob.name)
-    ob.animation_data.action_slot = slot
-    return anim_utils.action_ensure_channelbag_for_slot(action, slot).fcurves.new(path, index=index)
 
 
 def play(scene, n_frames: int) -> float:
@@ -142,7 +128,7 @@ def default_rigs(bpy, runs: int) -> None:
         rec, roles = make()
         rig = build_rig(rec, RigSpec.from_recording(rec, **roles))
         scene = bpy.context.scene
-        n = int(scene.frame_end - scene.frame_start)
+        n = int(scene.frame_end)  # play() steps from frame 1, where the recording starts
         mod = find_collision(rig)[0]
         secs: dict[bool, list[float]] = {False: [], True: []}
         for _ in range(runs):
