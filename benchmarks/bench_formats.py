@@ -47,11 +47,6 @@ def measure(fn, *args, repeat: int = 1, **kwargs):
     return result, best, peak
 
 
-def fromfile_seconds(path: Path) -> float:
-    """Best of 3: np.fromfile of the whole file (the reference for reading speed)."""
-    return measure(np.fromfile, path, dtype=np.uint8, repeat=3)[1]
-
-
 def write_text_table(rec, path: Path) -> None:
     """A Carstens text table (header row, 7 tab-separated columns per channel, 2 decimals)."""
     raw = recording_to_raw(rec).reshape(rec.n_frames, -1)
@@ -88,9 +83,9 @@ def ratio_note(mine: np.ndarray, ref: np.ndarray) -> str:
     return f"{mine.min() / ref.min():.2f}x (median {np.median(mine / ref):.2f}x)"
 
 
-def reading_rows(rec, text_rec, tmp: Path, est: Path, rounds: int) -> list[tuple]:
+def reading_rows(rec, text_rec, tmp: Path, est: Path, rounds: int) -> tuple[list[tuple], dict[str, np.ndarray]]:
     """read_recording MB/s per format beside np.fromfile (and read_est_track for EST), min and median of
-    ``rounds`` alternated rounds."""
+    ``rounds`` alternated rounds; and the EST file's seconds per call and round."""
     rows = []
     files = [("EST binary", est)]
     pos = tmp / "long.pos"
@@ -117,7 +112,9 @@ def reading_rows(rec, text_rec, tmp: Path, est: Path, rounds: int) -> list[tuple
             note += (f"; read_est_track {mb / s['read_est_track'].min():.0f} MB/s: read_recording "
                      f"{ratio_note(mine, s['read_est_track'])} (target <= 1.5x)")
         rows.append((f"read_recording {name}", f"{mb:.0f} MB", mine.min(), peak, note))
-    return rows
+        if path == est:
+            est_seconds = s
+    return rows, est_seconds
 
 
 def main() -> None:
@@ -140,12 +137,13 @@ def main() -> None:
         _, t, peak = measure(write_est, rec, est)
         mb = est.stat().st_size / 1e6
         rows.append(("write_est (binary)", f"{mb:.0f} MB", t, peak, ""))
-        _, t, peak = measure(read_est_track, est, repeat=3)
-        ref = fromfile_seconds(est)
+        _, _, peak = measure(read_est_track, est)
+        text_rec = rec.frames(slice(0, int(args.text_minutes * 60 * rec.sample_rate)))
+        reading, s = reading_rows(rec, text_rec, tmp, est, args.rounds)
+        t, ref = s["read_est_track"].min(), s["np.fromfile"].min()  # the alternated rounds' times, as below
         rows.append(("read_est_track (binary)", f"{mb:.0f} MB", t, peak,
                      f"{mb / t:.0f} MB/s (target >= 500); np.fromfile {mb / ref:.0f} MB/s ({t / ref:.1f}x)"))
-        text_rec = rec.frames(slice(0, int(args.text_minutes * 60 * rec.sample_rate)))
-        rows += reading_rows(rec, text_rec, tmp, est, args.rounds)
+        rows += reading
 
         multi = tmp / "long.bvh"
         _, t, peak = measure(write_bvh, rec, multi)
