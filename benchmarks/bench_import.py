@@ -5,8 +5,8 @@ paths run in one process on the same file, each on a fresh empty scene; ours
 includes parsing the text; ``--repeat`` runs of each, interleaved, min and
 median reported, with the ratio run by run.  Target: ours at least 20× faster.  Memory of ours
 (``--memory`` skips Blender's importer): the Python-side peak by tracemalloc and
-the growth of the process's peak RSS (``resource.getrusage``, which also counts
-Blender's own key storage), each against the size of the keyed data (every
+the growth of the peak RSS of a fresh process that only imports (``resource.getrusage``
+against its RSS just before; this also counts Blender's own key storage), each against the size of the keyed data (every
 keyframe's co and two handles, 3 × 2 float32).  Target: peak <= 4× the keyed
 data at 200,000 frames.
 """
@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import resource
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 import tracemalloc
@@ -63,23 +65,55 @@ def keyed_bytes(collection) -> int:
     return n * 3 * 2 * 4
 
 
-def memory(path: Path, n_frames: int, read_bvh, add_recording) -> None:
-    """Peak memory of read_bvh + add_recording against the keyed data's size (printed)."""
+def _rss_now() -> int:
+    """The process's resident set size now, bytes (Linux ``/proc/self/statm``)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize()
+
+
+def memory_child(path: Path, n_frames: int) -> None:
+    """In a fresh process: the peak RSS of read_bvh + add_recording above the RSS just before it.
+
+    The baseline is the RSS at the start (Blender loaded, empty scene), not a high-water mark, and nothing
+    else ran in the process before: the growth of ``ru_maxrss`` is the import's own peak.
+    """
     import bpy
 
+    from ema_rig.ema_bvh.bvh import read_bvh
+    from ema_rig.rigging.blender.coils import add_recording
+
     bpy.ops.wm.read_homefile(use_empty=True)
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    base = _rss_now()
+    high0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    t0 = time.perf_counter()
+    coll = add_recording(read_bvh(path), name="bench")
+    secs = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    keyed = keyed_bytes(coll)
+    after = _rss_now() - base
+    exact = "" if peak > high0 else " (not above the start-up high-water mark: an upper bound)"
+    print(f"{n_frames} frames, fresh process: read_bvh + add_recording {secs:.2f} s; keyed data "
+          f"{keyed / 2**20:.1f} MiB; peak RSS growth {(peak - base) / 2**20:.1f} MiB "
+          f"({(peak - base) / keyed:.2f}x; target <= 4x){exact}; RSS after it {after / 2**20:.1f} MiB "
+          f"({after / keyed:.2f}x)")
+
+
+def memory(path: Path, n_frames: int, read_bvh, add_recording) -> None:
+    """Peak memory of read_bvh + add_recording against the keyed data's size (printed): Python's peak by
+    tracemalloc here, and the process's peak RSS in a fresh process (:func:`memory_child`)."""
+    import bpy
+
+    subprocess.run([sys.executable, __file__, "--memory-child", str(path), "--frames", str(n_frames)], check=True)
+    bpy.ops.wm.read_homefile(use_empty=True)
     tracemalloc.start()
     t0 = time.perf_counter()
     coll = add_recording(read_bvh(path), name="bench")
     secs = time.perf_counter() - t0
     traced = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - rss0
     keyed = keyed_bytes(coll)
-    print(f"{n_frames} frames: read_bvh + add_recording {secs:.2f} s (under tracemalloc); keyed data "
-          f"{keyed / 2**20:.1f} MiB; Python peak {traced / 2**20:.1f} MiB ({traced / keyed:.2f}x); "
-          f"peak RSS growth {rss / 2**20:.1f} MiB ({rss / keyed:.2f}x; target <= 4x)")
+    print(f"{n_frames} frames: read_bvh + add_recording {secs:.2f} s (under tracemalloc); Python peak "
+          f"{traced / 2**20:.1f} MiB ({traced / keyed:.2f}x the keyed data)")
 
 
 def main() -> None:
@@ -87,8 +121,12 @@ def main() -> None:
     parser.add_argument("--coils", type=int, default=10)
     parser.add_argument("--frames", type=int, default=20000)
     parser.add_argument("--memory", action="store_true", help="only ours, with tracemalloc and RSS")
+    parser.add_argument("--memory-child", type=Path, help=argparse.SUPPRESS)  # the fresh process of --memory
     parser.add_argument("--repeat", type=int, default=3, help="runs of each path (min and median reported)")
     args = parser.parse_args()
+    if args.memory_child:
+        memory_child(args.memory_child, args.frames)
+        return
 
     import bpy
 
