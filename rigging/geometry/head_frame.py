@@ -18,13 +18,13 @@ head carries as it carries the coils themselves.
 from __future__ import annotations
 
 import dataclasses
-import re
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from ...ema_bvh.processing import process
 from ...ema_bvh.recording import Recording
+from .roles import coil_key
 
 __all__ = ["AXIS_POINT_MM", "HeadCorrection", "already_corrected", "correct_for_rig", "reference_coils"]
 
@@ -33,10 +33,6 @@ AXIS_POINT_MM = 20.0
 _FRONT = ("ui", "ref", "upperincisor", "upperincisors", "upperteeth", "maxilla")
 _LEFT = ("headleft", "hl", "lm", "leftmastoid", "mastoidleft", "leftear", "le", "lma")
 _RIGHT = ("headright", "hr", "rm", "rightmastoid", "mastoidright", "rightear", "re", "rma")
-
-
-def _norm(name: str) -> str:
-    return re.sub(r"[^0-9a-z]", "", str(name).lower())
 
 
 @dataclasses.dataclass
@@ -71,9 +67,9 @@ def reference_coils(rec: Recording, roles: Mapping[str, str], references: Sequen
 
 def _occlusal(refs: Sequence[str], roles: Mapping[str, str]) -> tuple[str, str, str] | None:
     front = roles.get("upper_incisor") if roles.get("upper_incisor") in refs else None
-    front = front or next((c for c in refs if _norm(c) in _FRONT), None)
-    left = next((c for c in refs if _norm(c) in _LEFT), None)
-    right = next((c for c in refs if _norm(c) in _RIGHT), None)
+    front = front or next((c for c in refs if coil_key(c) in _FRONT), None)
+    left = next((c for c in refs if coil_key(c) in _LEFT), None)
+    right = next((c for c in refs if coil_key(c) in _RIGHT), None)
     if front and left and right and len({front, left, right}) == 3:
         return front, left, right
     return None

@@ -29,6 +29,7 @@ __all__ = [
     "ROLE_PRESETS",
     "TONGUE_ROLES",
     "check_roles",
+    "coil_key",
     "default_references",
     "default_roles",
     "load_references_toml",
@@ -93,8 +94,9 @@ _KEY_ALIASES = {"t1": "tongue_tip", "t2": "tongue_blade", "t3": "tongue_dorsum",
                 "ui": "upper_incisor"}
 
 
-def _norm(name: str) -> str:
-    return re.sub(r"[^0-9a-z]", "", name.lower())
+def coil_key(name: str) -> str:
+    """A coil name as the name tables match it: lower case, letters and digits only ("T_Tip" → "ttip")."""
+    return re.sub(r"[^0-9a-z]", "", str(name).lower())
 
 
 def tongue_roles(roles: Mapping[str, str] | Sequence[str]) -> list[str]:
@@ -134,7 +136,7 @@ def default_roles(coils: Sequence[str], positions: np.ndarray | None = None, *,
     missing roles and the available coils when a tongue role has no coil.
     """
     names = [str(c) for c in coils]
-    normed = [_norm(c) for c in names]
+    normed = [coil_key(c) for c in names]
     found: dict[str, str] = {}
     used: set[int] = set()
     for role in ROLES:
@@ -159,7 +161,7 @@ def default_roles(coils: Sequence[str], positions: np.ndarray | None = None, *,
 
 def default_references(coils: Sequence[str]) -> tuple[str, ...]:
     """Head reference coils recognised by name (ref, nose, head_left/right, bn, ui, …), in recording order."""
-    return tuple(c for c in coils if _norm(str(c)) in _REFERENCE_ALIASES)
+    return tuple(c for c in coils if coil_key(str(c)) in _REFERENCE_ALIASES)
 
 
 def role_key(key: str, source: str) -> str:
