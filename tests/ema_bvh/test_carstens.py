@@ -302,6 +302,9 @@ def test_to_canonical_components_is_einsum_bit_for_bit(matrix):
     out, finite = to_canonical_components((v[..., 0].copy(), v[..., 1].copy(), v[..., 2].copy()), matrix)
     assert np.array_equal(_bits(out), _bits(to_canonical(v, matrix)))
     assert np.array_equal(finite, np.isfinite(v).all(axis=-1))
+    # not only the same as to_canonical (which a matrix that is no signed permutation goes through): the map
+    with np.errstate(over="ignore", invalid="ignore"):
+        np.testing.assert_allclose(out[finite], (v @ matrix.T)[finite], rtol=1e-12, atol=1e-300)
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
