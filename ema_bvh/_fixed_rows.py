@@ -26,6 +26,8 @@ _SPACE, _TAB, _NL, _MINUS, _DOT, _ZERO, _NINE = 32, 9, 10, 45, 46, 48, 57
 _MAX_DIGITS = 15  # 10**15 < 2**53: every mantissa is an exact double
 _CHUNK_ROWS = 4096
 _MAX_WIDTH = 64  # bytes per value at most (the layout is read by a loop over the columns of one row)
+_MIN_RUN_ROWS = 256  # rows per run of one length, on average, for the fast path to take a text of several
+_SCAN_BYTES = 1 << 23  # bytes searched for line ends at a time
 
 
 def _fields(lo: np.ndarray, hi: np.ndarray) -> list[tuple[list[int], list[int], int]] | None:
@@ -59,29 +61,82 @@ def _fields(lo: np.ndarray, hi: np.ndarray) -> list[tuple[list[int], list[int], 
 def fixed_rows(body: bytes, n_rows: int, n_cols: int) -> np.ndarray | None:
     """``(n_rows, n_cols)`` float64 from ``body`` (the rest of a header line, then the rows), or None.
 
-    None unless the rest of the first line is blank, ``n_rows`` rows of one
-    length and one layout follow (each ending in ``\n``, only blank space
-    after them) and each row holds exactly ``n_cols`` values.  Values with the
-    same number of digits are done together: their digit columns gathered row by
-    row (cache-friendly), then one Horner step per digit over all of them.
+    None unless the rest of the first line is blank, ``n_rows`` rows follow (each
+    ending in ``\n``, only blank space after them), each holding exactly
+    ``n_cols`` values, in runs of rows of one length and one layout each:
+    :func:`write_bvh` lays out each block of rows on its own, so a long file has
+    one run per block.  Values with the same number of digits are done together:
+    their digit columns gathered row by row (cache-friendly), then one Horner
+    step per digit over all of them.
     """
     first = body.find(b"\n")
     if first < 0 or n_rows <= 0 or n_cols <= 0 or body[:first].strip(b" \t"):
         return None
     start = first + 1
     width = body.find(b"\n", start) - start + 1
-    end = start + n_rows * width
-    if width < 2 or width > _MAX_WIDTH * n_cols or len(body) < end or body[end:].strip(b" \t\n"):
+    if width < 2:  # no second line end, or a blank first row
         return None
-    rows = np.frombuffer(body, np.uint8, n_rows * width, start).reshape(n_rows, width)
+    end = start + n_rows * width
+    if len(body) >= end and body[end - 1] == _NL and not body[end:].strip(b" \t\n"):
+        out = np.empty((n_rows, n_cols))
+        return out if _run(body, start, width, out) else None
+    runs = _runs(body, start, n_rows)  # the rows are there before anything is allocated for them
+    if runs is None:
+        return None
+    out = np.empty((n_rows, n_cols))
+    for (row, offset, run_width), (next_row, _, _) in zip(runs, [*runs[1:], (n_rows, 0, 0)], strict=True):
+        if not _run(body, offset, run_width, out[row:next_row]):
+            return None
+    return out
+
+
+def _runs(body: bytes, start: int, n_rows: int) -> list[tuple[int, int, int]] | None:
+    """``(first row, byte offset, row length)`` of each run of rows of one length from ``start``, or None.
+
+    None when there are fewer than ``n_rows`` line ends, anything but blank space
+    after the last row, or more runs than one per :data:`_MIN_RUN_ROWS` rows
+    (ragged text: the general parser is as fast).  Line ends are found block by
+    block and only where the length changes is kept, so the scan's memory is
+    bounded by the block, whatever the text.
+    """
+    limit = max(1, n_rows // _MIN_RUN_ROWS)
+    runs: list[tuple[int, int, int]] = []
+    row, last = 0, -1  # rows found so far; the last line end, relative to start
+    for at in range(start, len(body), _SCAN_BYTES):
+        block = np.frombuffer(body, np.uint8, min(_SCAN_BYTES, len(body) - at), at)
+        ends = (np.flatnonzero(block == _NL) + (at - start))[:n_rows - row]
+        if not len(ends):
+            continue
+        lengths = np.diff(ends, prepend=last)
+        firsts = (np.flatnonzero(lengths[1:] != lengths[:-1]) + 1).tolist()
+        if not runs or int(lengths[0]) != runs[-1][2]:
+            firsts.insert(0, 0)
+        for k in firsts:
+            runs.append((row + k, start + int(ends[k - 1] if k else last) + 1, int(lengths[k])))
+        if len(runs) > limit:
+            return None
+        row, last = row + len(ends), int(ends[-1])
+        if row == n_rows:
+            break
+    if row < n_rows or body[start + last + 1:].strip(b" \t\n"):
+        return None
+    return runs
+
+
+def _run(body: bytes, offset: int, width: int, out: np.ndarray) -> bool:
+    """Parse ``len(out)`` rows of ``width`` bytes from ``offset`` into ``out`` if they share one layout; else False."""
+    n_rows, n_cols = out.shape
+    if width < 2 or width > _MAX_WIDTH * n_cols:
+        return False
+    rows = np.frombuffer(body, np.uint8, n_rows * width, offset).reshape(n_rows, width)
     lo, hi = rows.min(axis=0), rows.max(axis=0)
     if lo[-1] != _NL or hi[-1] != _NL:
-        return None
+        return False
     fields = _fields(lo[:-1], hi[:-1])
     if fields is None or len(fields) != n_cols:
-        return None
+        return False
     if not _signs_ok(rows, [j for _, mixed, _ in fields for j in mixed]):
-        return None
+        return False
     zero = width - 1  # the line ends: a column of zeros once the digits are masked
     longest = max(len(columns) for columns, _, _ in fields)
     size = 8 if longest <= 8 else 16
@@ -91,10 +146,9 @@ def fixed_rows(body: bytes, n_rows: int, n_cols: int) -> np.ndarray | None:
         index[f, size - len(columns):] = columns
         signs[f, :len(mixed)] = mixed
     power = np.array([10.0 ** decimals for _, _, decimals in fields])
-    out = np.empty((n_rows, n_cols))
     for r in range(0, n_rows, _CHUNK_ROWS):  # cache-sized blocks of rows, bounded temporaries
         _mantissas(rows[r:r + _CHUNK_ROWS], index.T.reshape(-1), signs.T.reshape(-1), power, out[r:r + _CHUNK_ROWS])
-    return out
+    return True
 
 
 def _mantissas(rows: np.ndarray, index: np.ndarray, signs: np.ndarray, power: np.ndarray, out: np.ndarray) -> None:

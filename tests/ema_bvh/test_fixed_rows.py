@@ -104,3 +104,38 @@ def test_a_malformed_row_in_a_fixed_layout_file_still_names_its_line(tmp_path):
     with pytest.raises(EmaFormatError, match=rf"line {row + 1}\b.*not a number") as exc:
         read_bvh(path)
     assert len(str(exc.value).splitlines()) == 1
+
+
+@pytest.mark.parametrize("scan", [None, 1000, 4097])
+def test_a_long_file_laid_out_block_by_block_takes_the_fast_path_bit_for_bit(tmp_path, monkeypatch, scan):
+    """write_bvh lays out each block of rows on its own; a file longer than one block has runs of other row
+    lengths, each run parsed on its own (it used to fall back to the general parser, several times slower).
+    ``scan``: line ends searched in blocks of so many bytes (block edges inside rows and runs)."""
+    import ema_rig.ema_bvh._fixed_rows as fixed
+    from ema_rig.ema_bvh.bvh_write import _CHUNK_ROWS
+
+    if scan:
+        monkeypatch.setattr(fixed, "_SCAN_BYTES", scan)
+
+    n = _CHUNK_ROWS + 300
+    pos = np.zeros((n, 1, 3))
+    pos[:, 0, 0] = np.linspace(-5.0, 5.0, n)
+    pos[_CHUNK_ROWS:, 0, 1] = -123.456  # wider values in the second block only
+    rec = Recording(coils=("a",), times=np.arange(n) / 100.0, positions=pos, orientations=None,
+                    valid=np.ones((n, 1), bool), sample_rate=100.0)
+    path = tmp_path / "long.bvh"
+    write_bvh(rec, path)
+    body, frames, cols = _motion_body(path)
+    lengths = {len(line) for line in body.split(b"\n")[1:-1]}
+    assert len(lengths) == 2  # a real test: two runs of different row lengths
+    got = fixed_rows(body, frames, cols)
+    assert got is not None and _same_bits(got, _loadtxt(body))
+
+
+@pytest.mark.parametrize("body", [
+    b"\n1.5 2.5\n" * 300 + b"\n11.5 2.5\n" * 300,  # a blank line where the runs meet
+    b"\n1.5 2.5\n" * 300 + b"11.5 2.5\n" * 299 + b"11.5 2x5\n",  # a bad byte in the second run
+    b"\n1.5 2.5\n" * 300 + b"11.5 2.5\n" * 300 + b"3\n",  # something after the rows
+])
+def test_runs_of_rows_still_refuse_anything_else(body):
+    assert fixed_rows(body, 600, 2) is None
