@@ -33,14 +33,16 @@ from ema_rig.ema_bvh.synth import synthetic_recording
 
 
 def measure(fn, *args, repeat: int = 1, **kwargs):
-    """(result, best seconds, peak traced MB of the first run)."""
+    """(result, best seconds of ``repeat`` runs, peak traced MB of one more run under tracemalloc).
+
+    The times are taken without tracemalloc, which about doubles the time of array-heavy code.
+    """
     tracemalloc.start()
-    t0 = time.perf_counter()
     result = fn(*args, **kwargs)
-    best = time.perf_counter() - t0
     peak = tracemalloc.get_traced_memory()[1] / 2**20
     tracemalloc.stop()
-    for _ in range(repeat - 1):
+    best = float("inf")
+    for _ in range(repeat):
         t0 = time.perf_counter()
         fn(*args, **kwargs)
         best = min(best, time.perf_counter() - t0)
@@ -99,7 +101,7 @@ def reading_rows(rec, text_rec, tmp: Path, est: Path, rounds: int) -> tuple[list
     files.append(("NDI .tsv", tsv))
     for name, path in files:
         mb = path.stat().st_size / 1e6
-        _, _, peak = measure(read_recording, path)
+        _, _, peak = measure(read_recording, path, repeat=0)
         fns = {"read_recording": lambda p=path: read_recording(p),
                "np.fromfile": lambda p=path: np.fromfile(p, dtype=np.uint8)}
         if path == est:
@@ -137,7 +139,7 @@ def main() -> None:
         _, t, peak = measure(write_est, rec, est)
         mb = est.stat().st_size / 1e6
         rows.append(("write_est (binary)", f"{mb:.0f} MB", t, peak, ""))
-        _, _, peak = measure(read_est_track, est)
+        _, _, peak = measure(read_est_track, est, repeat=0)
         text_rec = rec.frames(slice(0, int(args.text_minutes * 60 * rec.sample_rate)))
         reading, s = reading_rows(rec, text_rec, tmp, est, args.rounds)
         t, ref = s["read_est_track"].min(), s["np.fromfile"].min()  # the alternated rounds' times, as below
