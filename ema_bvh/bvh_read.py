@@ -36,6 +36,7 @@ _DEG_PER_RAD = 180.0 / math.pi
 
 #: a file may expand to at most this many bytes of arrays per byte of file (plus _MEMORY_FLOOR)
 _MEMORY_FACTOR, _MEMORY_FLOOR = 32, 256 << 20
+_BLOCK_FRAMES = 4096  # frames of node positions and rotations worked on at a time
 
 
 _NO_CHANNELS = Channels([], (), (), (), "")
@@ -206,9 +207,11 @@ def _world_positions(nodes: list[Node], local: np.ndarray, rots: dict[int, np.nd
     return local
 
 
-def _to_file_axes(v: np.ndarray, axis_map: np.ndarray, scale: float) -> np.ndarray:
-    """``v @ axis_map.T * scale`` for vectors ``v`` (..., 3) and a signed permutation ``axis_map``, as a new array."""
-    out = np.empty(v.shape)
+def _to_file_axes(v: np.ndarray, axis_map: np.ndarray, scale: float, out: np.ndarray | None = None) -> np.ndarray:
+    """``v @ axis_map.T * scale`` for vectors ``v`` (..., 3) and a signed permutation ``axis_map``, as a new array
+    (or into ``out``)."""
+    if out is None:
+        out = np.empty(v.shape)
     for i in range(3):
         j = int(np.flatnonzero(axis_map[i])[0])
         np.multiply(v[..., j], axis_map[i, j] * scale, out=out[..., i])
@@ -269,6 +272,34 @@ def _coil_axes(nodes: list[Node], coils: list[int], values: np.ndarray, rots: di
     return out, norms
 
 
+def _coil_motion(nodes: list[Node], coils: list[int], values: np.ndarray, rotation: str, axis_map: np.ndarray,
+                 scale: float) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Coil positions and axes ``(F, C, 3)`` in the file's canonical axes, and the raw norms in ``"normal"`` mode.
+
+    Computed block by block of :data:`_BLOCK_FRAMES` frames (every step is frame by frame), so the world
+    positions and rotations of all nodes are never held for the whole file and stay in the CPU cache.
+    """
+    n_frames = values.shape[0]
+    positions = np.empty((n_frames, len(coils), 3))
+    turned = any(n.rotates for n in nodes) and rotation != "none"
+    orientations = np.empty((n_frames, len(coils), 3)) if turned else None
+    normal_norms = None
+    where = column_index(coils)
+    for a in range(0, max(n_frames, 1), _BLOCK_FRAMES):  # once for no frames, for the shapes
+        block = values[a:a + _BLOCK_FRAMES]
+        rots = _world_rotations(nodes, block, rotation)
+        world = _world_positions(nodes, _local_positions(nodes, block), rots)
+        _to_file_axes(world[:, where], axis_map, scale, out=positions[a:a + _BLOCK_FRAMES])
+        if orientations is not None:
+            axes, norms = _coil_axes(nodes, coils, block, rots, rotation)
+            _to_file_axes(axes, axis_map, 1.0, out=orientations[a:a + _BLOCK_FRAMES])
+            if norms is not None:
+                if normal_norms is None:
+                    normal_norms = np.empty((n_frames, norms.shape[1]))
+                normal_norms[a:a + _BLOCK_FRAMES] = norms
+    return positions, orientations, normal_norms
+
+
 def read_bvh(
     path: str | os.PathLike, *, up: str = "y", scale: float = 1.0, rotation: str = "euler"
 ) -> Recording:
@@ -292,20 +323,11 @@ def read_bvh(
     values, frame_time = _motion(path, tok, n_cols)
     n_frames = values.shape[0]
     _check_expansion(path, n_frames, len(nodes), len(data))
-    rots = _world_rotations(nodes, values, rotation)
-    world = _world_positions(nodes, _local_positions(nodes, values), rots)
-
     coils = [i for i, n in enumerate(nodes) if not (n.parent is None and not n.channels and n.children)]
     if not coils:
         raise EmaFormatError(path, "the hierarchy holds no node that could be a coil", line=1)
     axis_map = BVH_TO_CANONICAL if up == "y" else np.eye(3)
-    positions = _to_file_axes(world[:, column_index(coils)], axis_map, float(scale))
-    del world
-    has_rot = any(n.rotates for n in nodes)
-    orientations = normal_norms = None
-    if has_rot and rotation != "none":
-        axes, normal_norms = _coil_axes(nodes, coils, values, rots, rotation)
-        orientations = _to_file_axes(axes, axis_map, 1.0)
+    positions, orientations, normal_norms = _coil_motion(nodes, coils, values, rotation, axis_map, float(scale))
     names = unique_names([nodes[i].name for i in coils])
     roots = [n for n in nodes if n.parent is None]
     if all(not n.children for n in roots):
