@@ -85,6 +85,14 @@ def ratio_note(mine: np.ndarray, ref: np.ndarray) -> str:
     return f"{mine.min() / ref.min():.2f}x (median {np.median(mine / ref):.2f}x)"
 
 
+def _est_floor(path: Path, shape: tuple[int, ...]) -> None:
+    """What any EST read into a Recording does at least: read_est_track, then write two float64 arrays of
+    ``shape`` (positions and axes; no scaling, normalising or checking)."""
+    read_est_track(path)
+    for _ in range(2):
+        np.empty(shape).fill(1.0)
+
+
 def reading_rows(rec, text_rec, tmp: Path, est: Path, rounds: int) -> tuple[list[tuple], dict[str, np.ndarray]]:
     """read_recording MB/s per format beside np.fromfile (and read_est_track for EST), min and median of
     ``rounds`` alternated rounds; and the EST file's seconds per call and round."""
@@ -106,13 +114,16 @@ def reading_rows(rec, text_rec, tmp: Path, est: Path, rounds: int) -> tuple[list
                "np.fromfile": lambda p=path: np.fromfile(p, dtype=np.uint8)}
         if path == est:
             fns["read_est_track"] = lambda p=path: read_est_track(p)
+            fns["floor"] = lambda p=path, shape=rec.positions.shape: _est_floor(p, shape)
         s = alternated(fns, rounds)
         mine = s["read_recording"]
         note = (f"{mb / mine.min():.0f} MB/s (median {mb / np.median(mine):.0f}); np.fromfile "
                 f"{mb / s['np.fromfile'].min():.0f} MB/s: {ratio_note(mine, s['np.fromfile'])}")
         if path == est:
             note += (f"; read_est_track {mb / s['read_est_track'].min():.0f} MB/s: read_recording "
-                     f"{ratio_note(mine, s['read_est_track'])} (target <= 1.5x)")
+                     f"{ratio_note(mine, s['read_est_track'])} (target <= 1.5x); the floor (read_est_track, then "
+                     f"allocating and writing the positions and axes as float64): "
+                     f"{ratio_note(s['floor'], s['read_est_track'])}")
         rows.append((f"read_recording {name}", f"{mb:.0f} MB", mine.min(), peak, note))
         if path == est:
             est_seconds = s
