@@ -65,6 +65,23 @@ def keyed_bytes(collection) -> int:
     return n * 3 * 2 * 4
 
 
+def keys_only(n_coils: int, frames: np.ndarray, values: np.ndarray) -> None:
+    """Only Blender's part of add_recording: one empty, channelbag and 3 + 3 F-curves per coil, keyed from
+    ready arrays with the same calls (``new_channels``, ``write_fcurves``); nothing parsed or computed."""
+    import bpy
+
+    from ema_rig.rigging.blender.anim import new_channels, write_fcurves
+
+    action = bpy.data.actions.new("keys only")
+    for c in range(n_coils):
+        ob = bpy.data.objects.new(f"c{c}", None)
+        bpy.context.scene.collection.objects.link(ob)
+        ob.rotation_mode = "QUATERNION"
+        bag = new_channels(ob, action, f"c{c}")
+        write_fcurves(bag, "location", frames, values, group=f"c{c}")
+        write_fcurves(bag, "rotation_quaternion", frames, values, group=f"c{c}")
+
+
 def _rss_now() -> int:
     """The process's resident set size now, bytes (Linux ``/proc/self/statm``)."""
     with open("/proc/self/statm") as f:
@@ -142,7 +159,9 @@ def main() -> None:
         if args.memory:
             memory(path, args.frames, read_bvh, add_recording)
             return
-        blender, parse, add, ours = [], [], [], []
+        blender, parse, add, ours, floor = [], [], [], [], []
+        key_frames = np.arange(1, args.frames + 1, dtype=np.float64)
+        key_values = np.zeros((args.frames, 3))
         for _ in range(args.repeat):  # interleaved, so both see the same load of a shared machine
             bpy.ops.wm.read_homefile(use_empty=True)
             t0 = time.perf_counter()
@@ -162,6 +181,11 @@ def main() -> None:
             add.append(t2 - t1)
             ours.append(t2 - t0)
 
+            bpy.ops.wm.read_homefile(use_empty=True)
+            t0 = time.perf_counter()
+            keys_only(args.coils, key_frames, key_values)
+            floor.append(time.perf_counter() - t0)
+
     def row(label: str, secs: list[float]) -> str:
         return f"{label:44s} {min(secs):8.3f} {statistics.median(secs):8.3f}"
 
@@ -171,10 +195,12 @@ def main() -> None:
     print(row("read_bvh (parse)", parse))
     print(row("add_recording (F-curves via foreach_set)", add))
     print(row("read_bvh + add_recording", ours))
+    print(row("  Blender's key writes alone (the floor)", floor))
     ratios = [b / o for b, o in zip(blender, ours, strict=True)]
     print(f"ratio import_anim.bvh / ours, run by run: min {min(ratios):.1f}x, median "
           f"{statistics.median(ratios):.1f}x (target >= 20x); of the minima {min(blender) / min(ours):.1f}x; "
-          f"vs add_recording alone {min(blender) / min(add):.1f}x")
+          f"vs add_recording alone {min(blender) / min(add):.1f}x; vs Blender's key writes alone (no parsing, no "
+          f"arrays computed) median {statistics.median([b / f for b, f in zip(blender, floor, strict=True)]):.1f}x")
 
 
 if __name__ == "__main__":

@@ -27,6 +27,9 @@ __all__ = [
     "recording_metadata",
 ]
 
+#: frames of quaternions worked out at a time (a block's arrays stay in the CPU cache)
+_BLOCK_FRAMES = 4096
+
 #: ``Keyframe.type`` as integers for ``foreach_set`` (checked with foreach_get on bpy 5.0.1).
 KEY_TYPE = {"KEYFRAME": 0, "EXTREME": 1, "BREAKDOWN": 2, "JITTER": 3, "MOVING_HOLD": 4, "GENERATED": 5}
 #: ``Keyframe.interpolation`` as integers for ``foreach_set``.
@@ -91,14 +94,35 @@ def swing_quaternions(axes: np.ndarray, rest: tuple[float, float, float] = (0.0,
     twist is not measured).  Along the first dimension the sign is chosen so that
     consecutive quaternions have a non-negative dot product, so linear key
     interpolation never takes the long way round.  An axis opposite to ``rest``
-    gets a half turn about an axis perpendicular to ``rest``.
+    gets a half turn about an axis perpendicular to ``rest``.  Worked out
+    :data:`_BLOCK_FRAMES` frames at a time (in the CPU cache), the signs carried
+    from block to block.
     """
     a = np.asarray(rest, dtype=np.float64)
     a = a / np.linalg.norm(a)
-    n = np.asarray(axes, dtype=np.float64)
+    axes = np.asarray(axes, dtype=np.float64)
+    q = np.empty((*axes.shape[:-1], 4))
+    last = carry = None  # the previous block's last quaternion before its sign flip, and that sign
+    for s in range(0, axes.shape[0], _BLOCK_FRAMES):
+        block = q[s:s + _BLOCK_FRAMES]
+        _unit_swings(axes[s:s + _BLOCK_FRAMES], a, block)
+        if axes.shape[0] < 2:
+            break
+        flips = np.where(np.einsum("f...i,f...i->f...", block[1:], block[:-1]) < 0, -1.0, 1.0)
+        first = (np.ones((1, *flips.shape[1:])) if last is None else
+                 np.where(np.einsum("f...i,f...i->f...", block[:1], last) < 0, -1.0, 1.0))
+        signs = np.cumprod(np.concatenate([first, flips]), axis=0)
+        if carry is not None:
+            signs *= carry
+        last, carry = block[-1:].copy(), signs[-1:]
+        block *= signs[..., None]
+    return q
+
+
+def _unit_swings(axes: np.ndarray, a: np.ndarray, q: np.ndarray) -> None:
+    """The swing quaternions of ``axes`` (..., 3) from the unit vector ``a`` into ``q`` (..., 4), signs as they come."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        n = n / _lengths(n)[..., None]
-    q = np.empty((*n.shape[:-1], 4))
+        n = axes / _lengths(axes)[..., None]
     ax, ay, az = (float(c) for c in a)
     nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
     q[..., 0] = 1.0 + n @ a
@@ -114,12 +138,6 @@ def swing_quaternions(axes: np.ndarray, rest: tuple[float, float, float] = (0.0,
         q[opposite] = np.concatenate([[0.0], perp / np.linalg.norm(perp)])
         norm = np.where(opposite, 1.0, norm)
     q /= norm[..., None]
-    if q.shape[0] > 1:
-        dots = np.einsum("f...i,f...i->f...", q[1:], q[:-1])
-        flips = np.where(dots < 0, -1.0, 1.0)
-        signs = np.concatenate([np.ones((1, *flips.shape[1:])), np.cumprod(flips, axis=0)])
-        q *= signs[..., None]
-    return q
 
 
 def key_coordinates(frames: np.ndarray, values: np.ndarray) -> np.ndarray:

@@ -120,7 +120,9 @@ def coil_medians(rec: Recording) -> np.ndarray:
     out = np.full((rec.n_coils, 3), np.nan)
     for i in range(rec.n_coils):
         ok = rec.valid[:, i]
-        if ok.any():
+        if ok.all():  # x, y, z as contiguous rows: no gather, and the partition runs along the rows
+            out[i] = np.median(np.ascontiguousarray(rec.positions[:, i].T), axis=1)
+        elif ok.any():
             out[i] = np.median(rec.positions[ok, i], axis=0)
     return out
 
