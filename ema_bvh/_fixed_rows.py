@@ -95,7 +95,7 @@ def _runs(body: bytes, start: int, n_rows: int) -> list[tuple[int, int, int]] | 
 
     None when there are fewer than ``n_rows`` line ends, anything but blank space
     after the last row, or more runs than one per :data:`_MIN_RUN_ROWS` rows
-    (ragged text: the general parser is as fast).  Line ends are found block by
+    (ragged text, left to the general parser).  Line ends are found block by
     block and only where the length changes is kept, so the scan's memory is
     bounded by the block, whatever the text.
     """
