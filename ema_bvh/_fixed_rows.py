@@ -77,11 +77,13 @@ def fixed_rows(body: bytes, n_rows: int, n_cols: int) -> np.ndarray | None:
     if width < 2:  # no second line end, or a blank first row
         return None
     end = start + n_rows * width
-    if len(body) >= end and body[end - 1] == _NL and not body[end:].strip(b" \t\n"):
+    uniform = len(body) >= end and body[end - 1] == _NL and not body[end:].strip(b" \t\n")
+    if uniform:  # one run, as most files are (or runs whose lengths happen to add up to it)
         out = np.empty((n_rows, n_cols))
-        return out if _run(body, start, width, out) else None
+        if _run(body, start, width, out):
+            return out
     runs = _runs(body, start, n_rows)  # the rows are there before anything is allocated for them
-    if runs is None:
+    if runs is None or (uniform and len(runs) == 1):
         return None
     out = np.empty((n_rows, n_cols))
     for (row, offset, run_width), (next_row, _, _) in zip(runs, [*runs[1:], (n_rows, 0, 0)], strict=True):

@@ -139,3 +139,12 @@ def test_a_long_file_laid_out_block_by_block_takes_the_fast_path_bit_for_bit(tmp
 ])
 def test_runs_of_rows_still_refuse_anything_else(body):
     assert fixed_rows(body, 600, 2) is None
+
+
+def test_runs_whose_lengths_add_up_to_one_row_length_each_are_still_runs():
+    """Rows of 9, 10 and 8 bytes, as many of the longer as of the shorter: together as long as if every row had
+    the first row's length, which the single-run check tries first."""
+    body = b"\n" + b" 1.5 2.50\n" * 300 + b" 11.5 2.50\n" * 300 + b"1.5 2.50\n" * 300
+    ref = _loadtxt(body)
+    got = fixed_rows(body, *ref.shape)
+    assert got is not None and _same_bits(got, ref)
