@@ -132,10 +132,18 @@ def test_a_long_file_laid_out_block_by_block_takes_the_fast_path_bit_for_bit(tmp
     assert got is not None and _same_bits(got, _loadtxt(body))
 
 
+_TWO_RUNS = b"\n" + b"1.5 2.5\n" * 300 + b"11.5 2.5\n" * 300
+
+
+def test_two_runs_of_rows_take_the_fast_path():
+    got = fixed_rows(_TWO_RUNS, 600, 2)
+    assert got is not None and _same_bits(got, _loadtxt(_TWO_RUNS))
+
+
 @pytest.mark.parametrize("body", [
-    b"\n1.5 2.5\n" * 300 + b"\n11.5 2.5\n" * 300,  # a blank line where the runs meet
-    b"\n1.5 2.5\n" * 300 + b"11.5 2.5\n" * 299 + b"11.5 2x5\n",  # a bad byte in the second run
-    b"\n1.5 2.5\n" * 300 + b"11.5 2.5\n" * 300 + b"3\n",  # something after the rows
+    _TWO_RUNS.replace(b"\n11.5", b"\n\n11.5", 1),  # a blank line where the runs meet
+    _TWO_RUNS[:-9] + b"11.5 2x5\n",  # a bad byte in the second run
+    _TWO_RUNS + b"3\n",  # something after the rows
 ])
 def test_runs_of_rows_still_refuse_anything_else(body):
     assert fixed_rows(body, 600, 2) is None
