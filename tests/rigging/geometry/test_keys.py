@@ -107,3 +107,18 @@ def test_the_written_out_cross_product_is_np_cross_to_the_bit():
         got = keys.swing_quaternions(n.reshape(1, -1, 3), rest=rest).reshape(q.shape)  # one frame: no sign flips
         expected = q[ok] / norm[ok][:, None]
         np.testing.assert_array_equal(got[ok], expected)
+
+
+
+
+def test_swing_quaternions_in_blocks_of_three_frames(monkeypatch):
+    """Worked out block by block, the signs carried across: bit for bit what one block gives."""
+    rng = np.random.default_rng(11)
+    axes = rng.normal(size=(50, 4, 3))
+    axes[10:20] *= -1  # sign flips across block edges
+    axes[5, 1] = (0.0, 0.0, -1.0)  # opposite to the rest axis
+    axes[7, 2] = np.nan
+    monkeypatch.setattr(keys, "_BLOCK_FRAMES", 1 << 40)
+    whole = keys.swing_quaternions(axes)
+    monkeypatch.setattr(keys, "_BLOCK_FRAMES", 3)
+    assert keys.swing_quaternions(axes).tobytes() == whole.tobytes()
