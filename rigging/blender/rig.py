@@ -166,10 +166,11 @@ def build_rig(recording_collection: bpy.types.Collection | Recording, spec: RigS
             rec = corrected
     old = rig_collections(coll)
     created: list[bpy.types.ID] = []
+    frames = np.asarray(frames, dtype=float)
     try:
-        rig, names = _build(coll, plan, np.asarray(frames, dtype=float), scene, created)
+        rig, names = _build(coll, plan, frames, scene, created)
         # before the collision: its safe balls are taken at poses of the recording
-        rig.recording_collection, rig.recording, rig.frames = coll, rec, np.asarray(frames, dtype=float)
+        rig.recording_collection, rig.recording, rig.frames = coll, rec, frames
         if spec.collision:  # a modifier and vertex groups on the new tongue: they go with it on failure
             add_collision(rig)
     except BaseException:

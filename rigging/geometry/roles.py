@@ -163,7 +163,7 @@ def default_roles(coils: Sequence[str], positions: np.ndarray | None = None, *,
 
 def default_references(coils: Sequence[str]) -> tuple[str, ...]:
     """Head reference coils recognised by name (ref, nose, head_left/right, bn, ui, …), in recording order."""
-    return tuple(c for c in coils if coil_key(str(c)) in _REFERENCE_ALIASES)
+    return tuple(c for c in coils if coil_key(c) in _REFERENCE_ALIASES)
 
 
 def role_key(key: str, source: str) -> str:
