@@ -96,26 +96,20 @@ def to_canonical_components(components: tuple[np.ndarray, np.ndarray, np.ndarray
     :func:`to_canonical` itself.
     """
     x, y, z = components
-    with np.errstate(over="ignore", invalid="ignore"):  # finite values may overflow: checked one by one below
-        total = x + y
-        total += z
-    finite = np.isfinite(total)  # a finite sum: all three are finite
-    del total
-    out = np.empty((*x.shape, 3))
+    finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
     found = signed_permutation(matrix)
     if found is None:
-        out[...] = to_canonical(np.stack(components, axis=-1), matrix)
-    else:
-        for i, (source, sign) in enumerate(zip(*found, strict=True)):
-            if sign > 0:
-                np.add(components[source], 0.0, out=out[..., i])
-            else:
-                np.subtract(0.0, components[source], out=out[..., i])
+        return to_canonical(np.stack(components, axis=-1), matrix), finite
+    out = np.empty((*x.shape, 3))
+    for i, (source, sign) in enumerate(zip(*found, strict=True)):
+        if sign > 0:
+            np.add(components[source], 0.0, out=out[..., i])
+        else:
+            np.subtract(0.0, components[source], out=out[..., i])
     if not finite.all():
         rows = np.flatnonzero(~finite)
         stacked = np.stack([c.reshape(-1)[rows] for c in components], axis=-1)
         out.reshape(-1, 3)[rows] = to_canonical(stacked, matrix)
-        finite.reshape(-1)[rows] = np.isfinite(stacked).all(axis=-1)  # finite values whose sum overflowed
     return out, finite
 
 
