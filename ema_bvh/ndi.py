@@ -89,7 +89,7 @@ def _fill_empty_fields(body: str, codes: np.ndarray) -> str:
     """``_EMPTY_FIELD.sub("nan", body)`` for a body whose lines all start with a non-blank character
     (``codes``: its bytes): no tab is followed by a tab, a line end or the end, or each such one gets ``nan``."""
     after = codes[np.flatnonzero(codes[:-1] == ord("\t")) + 1]  # the byte after each tab but a last one
-    if not codes.size or (codes[-1] != ord("\t") and not _FIELD_END[after].any()):
+    if codes[-1] != ord("\t") and not _FIELD_END[after].any():
         return body  # no empty field (searching the text for each pattern takes longer)
     filled = body.replace("\t\t", "\tnan\t").replace("\t\t", "\tnan\t")  # twice: runs of tabs overlap
     filled = filled.replace("\t\r\n", "\tnan\r\n").replace("\t\n", "\tnan\n")
@@ -195,10 +195,10 @@ def read_ndi_tsv(
     names = _sensor_names(groups[..., 0], lines, path)
     quats = groups[..., 5:9]
     with np.errstate(all="ignore"):  # garbage may hold huge values; they end up non-finite → invalid
-        positions = to_canonical_components((groups[..., 2], groups[..., 3], groups[..., 4]), matrix)[0]
+        positions, valid = to_canonical_components((groups[..., 2], groups[..., 3], groups[..., 4]), matrix)
         local = quaternion_axis(quats, "xyz".index(coil_axis))
         orientations = normalize(to_canonical_components(local, matrix)[0])
-    valid = finite_rows(groups[..., 2:9])
+    valid &= finite_rows(quats)  # a sample is valid where its position and quaternion are finite
     empty = ~valid.any(axis=0) if len(lines) else np.zeros(n_groups, dtype=bool)
     keep = np.flatnonzero(~empty) if drop_empty else np.arange(n_groups)
     chosen = keep if keep.size != n_groups else slice(None)  # all groups: the arrays as they are, not copies
