@@ -143,7 +143,9 @@ def _motion(path, tok: Tokens, n_cols: int) -> tuple[np.ndarray, float]:
 
 def _check_expansion(path, n_frames: int, n_nodes: int, file_size: int) -> None:
     """Refuse hierarchies whose arrays would be out of all proportion to the file (e.g. 10^5 bare nodes)."""
-    need = n_frames * n_nodes * 3 * 8 * 3  # world positions, coil positions and axes, float64
+    # coil positions and axes (at most one coil per node) as float64, with room to spare: the world
+    # positions of every node are only held for one block of frames (_coil_motion)
+    need = n_frames * n_nodes * 3 * 8 * 3
     if need > _MEMORY_FACTOR * file_size + _MEMORY_FLOOR:
         raise EmaFormatError(path, f"{n_nodes} nodes over {n_frames} frames would need {need / 2**20:.0f} MB of "
                              f"arrays for a {file_size}-byte file: the hierarchy declares far more nodes than "
@@ -207,11 +209,8 @@ def _world_positions(nodes: list[Node], local: np.ndarray, rots: dict[int, np.nd
     return local
 
 
-def _to_file_axes(v: np.ndarray, axis_map: np.ndarray, scale: float, out: np.ndarray | None = None) -> np.ndarray:
-    """``v @ axis_map.T * scale`` for vectors ``v`` (..., 3) and a signed permutation ``axis_map``, as a new array
-    (or into ``out``)."""
-    if out is None:
-        out = np.empty(v.shape)
+def _to_file_axes(v: np.ndarray, axis_map: np.ndarray, scale: float, out: np.ndarray) -> np.ndarray:
+    """``out`` = ``v @ axis_map.T * scale`` for vectors ``v`` (..., 3) and a signed permutation ``axis_map``."""
     for i in range(3):
         j = int(np.flatnonzero(axis_map[i])[0])
         np.multiply(v[..., j], axis_map[i, j] * scale, out=out[..., i])
@@ -289,10 +288,10 @@ def _coil_motion(nodes: list[Node], coils: list[int], values: np.ndarray, rotati
         block = values[a:a + _BLOCK_FRAMES]
         rots = _world_rotations(nodes, block, rotation)
         world = _world_positions(nodes, _local_positions(nodes, block), rots)
-        _to_file_axes(world[:, where], axis_map, scale, out=positions[a:a + _BLOCK_FRAMES])
+        _to_file_axes(world[:, where], axis_map, scale, positions[a:a + _BLOCK_FRAMES])
         if orientations is not None:
             axes, norms = _coil_axes(nodes, coils, block, rots, rotation)
-            _to_file_axes(axes, axis_map, 1.0, out=orientations[a:a + _BLOCK_FRAMES])
+            _to_file_axes(axes, axis_map, 1.0, orientations[a:a + _BLOCK_FRAMES])
             if norms is not None:
                 if normal_norms is None:
                     normal_norms = np.empty((n_frames, norms.shape[1]))
