@@ -80,14 +80,15 @@ def fixed_rows(body: bytes, n_rows: int, n_cols: int) -> np.ndarray | None:
     uniform = len(body) >= end and body[end - 1] == _NL and not body[end:].strip(b" \t\n")
     if uniform:  # one run, as most files are (or runs whose lengths happen to add up to it)
         out = np.empty((n_rows, n_cols))
-        if _run(body, start, width, out):
-            return out
+        parsed = _run(body, start, width, out)
+        if parsed is not None:  # the line ends lined up: one run, parsed or refused
+            return out if parsed else None
     runs = _runs(body, start, n_rows)  # the rows are there before anything is allocated for them
-    if runs is None or (uniform and len(runs) == 1):
+    if runs is None:
         return None
     out = np.empty((n_rows, n_cols))
     for (row, offset, run_width), (next_row, _, _) in zip(runs, [*runs[1:], (n_rows, 0, 0)], strict=True):
-        if not _run(body, offset, run_width, out[row:next_row]):
+        if not _run(body, offset, run_width, out[row:next_row]):  # runs of one length always line up
             return None
     return out
 
@@ -125,15 +126,19 @@ def _runs(body: bytes, start: int, n_rows: int) -> list[tuple[int, int, int]] | 
     return runs
 
 
-def _run(body: bytes, offset: int, width: int, out: np.ndarray) -> bool:
-    """Parse ``len(out)`` rows of ``width`` bytes from ``offset`` into ``out`` if they share one layout; else False."""
+def _run(body: bytes, offset: int, width: int, out: np.ndarray) -> bool | None:
+    """Parse ``len(out)`` rows of ``width`` bytes from ``offset`` into ``out`` if they share one layout.
+
+    True when parsed; False when the rows line up (each ends in ``\n``) but their layout is not one this
+    parser takes; None when they do not line up.
+    """
     n_rows, n_cols = out.shape
     if width < 2 or width > _MAX_WIDTH * n_cols:
         return False
     rows = np.frombuffer(body, np.uint8, n_rows * width, offset).reshape(n_rows, width)
     lo, hi = rows.min(axis=0), rows.max(axis=0)
     if lo[-1] != _NL or hi[-1] != _NL:
-        return False
+        return None
     fields = _fields(lo[:-1], hi[:-1])
     if fields is None or len(fields) != n_cols:
         return False
