@@ -50,7 +50,7 @@ def recording_palate(scene: bpy.types.Scene, recording: bpy.types.Collection,
     Roles: the Rig panel's table, else the coils' ``ema_role`` / names.
     """
     from ..rigging.blender.rig_read import recording_from_collection
-    from ..rigging.geometry.roles import TONGUE_ROLES, coil_medians
+    from ..rigging.geometry.roles import TONGUE_ROLES, coil_median
     from ..rigging.mesh.palate import palate_contour
     from .props_rig import table_roles
     from .rig_spec import detected_roles
@@ -63,7 +63,7 @@ def recording_palate(scene: bpy.types.Scene, recording: bpy.types.Collection,
     incisor = None
     coil = roles.get("upper_incisor")
     if coil in rec.coils:
-        median = coil_medians(rec.select([coil]))[0]  # NaN when the coil is never valid
+        median = coil_median(rec, rec.index(coil))  # NaN when the coil is never valid
         incisor = median if np.isfinite(median).all() else None
     return contour, incisor
 

@@ -30,6 +30,7 @@ __all__ = [
     "TONGUE_ROLES",
     "check_roles",
     "coil_key",
+    "coil_median",
     "default_references",
     "default_roles",
     "load_references_toml",
@@ -117,14 +118,17 @@ def _missing_tongue_error(found: Mapping[str, str], coils: Sequence[str]) -> Val
 
 def coil_medians(rec: Recording) -> np.ndarray:
     """Each coil's median position over its valid samples ``(C, 3)`` mm; NaN for a coil never valid."""
-    out = np.full((rec.n_coils, 3), np.nan)
-    for i in range(rec.n_coils):
-        ok = rec.valid[:, i]
-        if ok.all():  # x, y, z as contiguous rows: no gather, and the partition runs along the rows
-            out[i] = np.median(np.ascontiguousarray(rec.positions[:, i].T), axis=1)
-        elif ok.any():
-            out[i] = np.median(rec.positions[ok, i], axis=0)
-    return out
+    return np.array([coil_median(rec, i) for i in range(rec.n_coils)]).reshape(rec.n_coils, 3)
+
+
+def coil_median(rec: Recording, i: int) -> np.ndarray:
+    """Coil ``i``'s median position over its valid samples ``(3,)`` mm; NaN when it is never valid."""
+    ok = rec.valid[:, i]
+    if ok.all():  # x, y, z as contiguous rows: no gather, and the partition runs along the rows
+        return np.median(np.ascontiguousarray(rec.positions[:, i].T), axis=1)
+    if ok.any():
+        return np.median(rec.positions[ok, i], axis=0)
+    return np.full(3, np.nan)
 
 
 def default_roles(coils: Sequence[str], positions: np.ndarray | None = None, *,
