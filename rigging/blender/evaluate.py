@@ -200,6 +200,7 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
         tongue_idx = [near[r] for r in on_tongue]
         coil_pos = np.empty((len(idx), len(order), 3))
         vert_pos = np.empty((len(idx), len(order), 3))
+        buf = np.empty(3 * len(tongue.data.vertices), dtype=np.float32)  # the tongue's read, every sample
         depth = None
         if penetration and rig.maxilla is not None:
             from .collision import find_collision
@@ -209,7 +210,7 @@ def sample_rig(rig_or_collection: Any, *, frames: int | Sequence[int] | None = N
         for k, i in enumerate(idx):
             goto_frame(scene, float(all_frames[i]))
             coil_pos[k] = [ob.matrix_world.translation[:] for ob in coil_obs]
-            vert_pos[k, :len(tongue_idx)] = evaluated_vertices(tongue, depsgraph, index=tongue_idx)
+            vert_pos[k, :len(tongue_idx)] = evaluated_vertices(tongue, depsgraph, index=tongue_idx, buf=buf)
             if with_jaw:
                 mj = np.array(mandible.matrix_world)
                 vert_pos[k, -1] = mj[:3, :3] @ jaw_local + mj[:3, 3]

@@ -65,10 +65,11 @@ class MaxillaDepth:
         xv, xf = mesh_triangles(rig.maxilla.data)
         self.mesh = MeshDistance(xv / rig.scale, xf, max_distance_mm=max_distance_mm)
         self.tracker = PenetrationTracker(self.mesh, bvh_nearest(self.mesh))
+        self._buf = np.empty(3 * len(rig.tongue.data.vertices), dtype=np.float32)  # the read, reused every frame
 
     def __call__(self, depsgraph) -> np.ndarray:
         """Depth ``(V,)`` of every tongue vertex at the current frame (0 outside)."""
-        p = evaluated_vertices(self.rig.tongue, depsgraph, relative_to=self.rig.maxilla) / self.rig.scale
+        p = evaluated_vertices(self.rig.tongue, depsgraph, relative_to=self.rig.maxilla, buf=self._buf) / self.rig.scale
         return self.tracker.depth(p)
 
 
