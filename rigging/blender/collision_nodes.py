@@ -9,9 +9,11 @@ stage for stage (Blender's ``shrinkwrap_calc_normal_projection`` with
 1. each vertex of ``EMA collision facing`` casts a ray back along its normal;
    when the nearest hit within ``limit`` is a back face (the ray leaves the
    maxilla), the vertex goes ``offset`` beyond it along the ray;
-2. on that result, normals again, each vertex of ``EMA collision`` casts along
-   its normal and against it; the negative hit counts when it is a back face
-   nearer than a valid positive hit (Blender casts it with that bound).
+2. on that result, normals again, each vertex of ``EMA collision`` (within
+   reach of the maxilla at the bind pose; the tree leaves the others out by
+   their endless first safe ball) casts along its normal and against it; the
+   negative hit counts when it is a back face nearer than a valid positive hit
+   (Blender casts it with that bound).
 
 A culled first hit means no move, as in Blender (the ray is not continued);
 casting only ``limit`` far is the same as Blender's cast-then-reject.
@@ -164,12 +166,14 @@ def _stages(t: _Tree, maxilla: bpy.types.Object, facing_group: str, offset: floa
             0: (t.node("FunctionNodeInvertMatrix", {"Matrix": (own, "Transform")}), "Matrix"), 1: (info, "Transform")})
         q = t.node("FunctionNodeTransformPoint", {"Vector": here, "Transform": (to_max, "Matrix")}).outputs[0]
     facing = t.logic("AND", may, t.greater(t.attribute(facing_group, "FLOAT"), 0.5))
+    # the normal is a field: each stage evaluates it on its own input (stage 2: on stage 1's result, normals
+    # again, as the second Shrinkwrap computes them)
+    d = t.node("GeometryNodeInputNormal").outputs["Normal"]
+    if to_max is not None:
+        d = t.vec("NORMALIZE", t.node("FunctionNodeTransformDirection", {
+            "Direction": d, "Transform": (to_max, "Matrix")}).outputs[0])
     out = (t.node("NodeGroupInput"), "Geometry")
-    for both in (False, True):  # stage 1, then stage 2 on its result (normals again, as the second Shrinkwrap)
-        d = t.node("GeometryNodeInputNormal").outputs["Normal"]
-        if to_max is not None:
-            d = t.vec("NORMALIZE", t.node("FunctionNodeTransformDirection", {
-                "Direction": d, "Transform": (to_max, "Matrix")}).outputs[0])
+    for both in (False, True):  # stage 1, then stage 2 on its result
         # stage 2 takes every near vertex outside its balls: the near group is ball 0's endless radius
         out = _set_moved(t, out, may if both else facing, q, d, here, target, both, offset, limit, from_max)
     t.ng.links.new(out, t.node("NodeGroupOutput").inputs["Geometry"])
