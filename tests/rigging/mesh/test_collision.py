@@ -162,12 +162,8 @@ def _following(rig, samples) -> float:
 
 
 def test_collision_removes_penetration(bpy, bc, pen):
-    from ema_rig.rigging.blender.rig import build_rig
-
-    rec, truth = synthetic_speaker(duration_s=2.0, head_motion=False)  # head frame = world, incisor at 0
-    low = np.array([0.0, 0.0, DROP_MM])
-    maxilla = procedural_maxilla(-low, truth.palate - low)
-    rig = build_rig(rec, RigSpec.from_recording(rec, collision=False), meshes={"maxilla": maxilla})
+    rig = _pressed_rig(2.0)
+    rec = rig.recording
     assert [m.type for m in rig.tongue.modifiers] == ["ARMATURE"]
     before = pen.measure_penetration(rig)
     assert len(before["frames"]) == rec.n_frames and before["per_frame_max"].shape == (rec.n_frames,)
