@@ -99,13 +99,15 @@ def play(scene, n_frames: int) -> float:
 
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+MIN_PLAYED = 2000  # frames played per run of a default rig at least
 
 
 def default_rigs(bpy, runs: int) -> None:
     """Playback of the rigs users get by default (built-in anatomy, collision on), beside the same rig without it.
 
     The built-in speaker, and AG501 0021 and MOCHA fsew0_001 when ``../shared/data`` is there; every whole
-    scene frame of the recording, the two states in turn, ``runs`` times.
+    scene frame of the recording (again and again up to :data:`MIN_PLAYED` frames), the two states in turn,
+    ``runs`` times.
     """
     from ema_rig.ema_bvh import read_recording
     from ema_rig.ema_bvh.synth import synthetic_speaker
@@ -120,7 +122,7 @@ def default_rigs(bpy, runs: int) -> None:
         cases["MOCHA fsew0_001"] = lambda: (read_recording(DATA / "mocha/fsew0_001_reconstructed_binary.ema",
                                                            layout="mocha"), {})
     print(f"\ndefault rigs (built-in anatomy), every whole frame, {runs} runs of each state in turn:")
-    print(f"| {'rig':<18} | {'tongue':>7} | {'frames':>6} | {'off: frames/s':>13} | {'on: frames/s':>12} |"
+    print(f"| {'rig':<18} | {'tongue':>7} | {'played':>6} | {'off: frames/s':>13} | {'on: frames/s':>12} |"
           f" {'on / off (min / median)':>23} |")
     print(f"|{'-' * 20}|{'-' * 9}|{'-' * 8}|{'-' * 15}|{'-' * 14}|{'-' * 25}|")
     for name, make in cases.items():
@@ -129,15 +131,17 @@ def default_rigs(bpy, runs: int) -> None:
         rig = build_rig(rec, RigSpec.from_recording(rec, **roles))
         scene = bpy.context.scene
         n = int(scene.frame_end)  # play() steps from frame 1, where the recording starts
+        laps = -(-MIN_PLAYED // n)  # a short recording is played several times over, so a run is long enough to time
         mod = find_collision(rig)[0]
         secs: dict[bool, list[float]] = {False: [], True: []}
         for _ in range(runs):
             for on in (False, True):
                 mod.show_viewport = on
-                secs[on].append(play(scene, n))
+                secs[on].append(sum(play(scene, n) for _ in range(laps)))
         ratio = np.array(secs[True]) / np.array(secs[False])
-        print(f"| {name:<18} | {len(rig.tongue.data.vertices):>7} | {n:>6} | {n / min(secs[False]):>13.0f} |"
-              f" {n / min(secs[True]):>12.0f} | {ratio.min():>10.2f} / {np.median(ratio):>10.2f} |")
+        played = n * laps
+        print(f"| {name:<18} | {len(rig.tongue.data.vertices):>7} | {played:>6} | {played / min(secs[False]):>13.0f} |"
+              f" {played / min(secs[True]):>12.0f} | {ratio.min():>10.2f} / {np.median(ratio):>10.2f} |")
 
 
 def main() -> None:
